@@ -1,0 +1,114 @@
+"""Tabular Q-learning throughput: env-steps/s for R learners, and the full thesis run.
+
+    python benchmarks/qtable.py              # R = 1, 8, 32, 128 and the 1M-episode run
+    python benchmarks/qtable.py --skip-full     # throughput table only
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/qtable.py
+
+Step slots are what the compiled loop executes (every episode takes
+``steps_per_episode`` slots; a terminated episode idles through the rest), useful
+steps are the ones an episode really took. With several devices the learner axis
+is sharded over them (``jax.sharding``), one learner loop per device.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import print_machine  # noqa: E402
+
+from neatq_jax import qtable as Q  # noqa: E402
+from neatq_jax.tasks import pendulum as task  # noqa: E402
+
+THESIS_CPP_S = 300.0
+
+
+def _sharded_chunk(num_episodes: int, env, qp):
+    """A jitted chunk whose learner axis is sharded over all devices."""
+    mesh = Mesh(np.array(jax.devices()), ("learners",))
+    spec = NamedSharding(mesh, PartitionSpec("learners"))
+    fn = jax.jit(lambda ls, e: Q.train_chunk(ls, e, num_episodes, env, qp),
+                 in_shardings=(spec, None), out_shardings=(spec, spec))
+    return fn, spec
+
+
+def throughput(num_learners: int, episodes: int, env, qp) -> dict[str, float]:
+    """Time ``episodes`` episodes for each of ``num_learners`` learners."""
+    fn, spec = _sharded_chunk(episodes, env, qp)
+    learners = jax.device_put(Q.init_learners(jax.random.key(0), num_learners), spec)
+    t0 = time.perf_counter()
+    compiled = fn.lower(learners, jnp.int32(1)).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(learners, jnp.int32(1)))  # warm
+    t0 = time.perf_counter()
+    _, stats = jax.block_until_ready(compiled(learners, jnp.int32(1 + episodes)))
+    run_s = time.perf_counter() - t0
+    slots = num_learners * episodes * env.max_steps
+    return {
+        "R": num_learners,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "slots_per_s": slots / run_s,
+        "useful_per_s": float(np.asarray(stats.length).sum()) / run_s,
+    }
+
+
+def full_run(env, qp, chunk: int = 50_000) -> dict[str, float]:
+    """The thesis workload: one learner, 1,000,000 episodes, in compiled chunks."""
+    fn = jax.jit(lambda ls, e: Q.train_chunk(ls, e, chunk, env, qp))
+    learners = Q.init_learners(jax.random.key(0), 1)
+    t0 = time.perf_counter()
+    compiled = fn.lower(learners, jnp.int32(1)).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    useful = 0
+    for start in range(1, qp.episodes + 1, chunk):
+        learners, stats = compiled(learners, jnp.int32(start))
+        useful += int(np.asarray(stats.length).sum())
+    jax.block_until_ready(learners)
+    return {"compile_s": compile_s, "run_s": time.perf_counter() - t0,
+            "useful_steps": useful}
+
+
+def main() -> None:
+    """Print the throughput table and the full-run wall time."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--learners", type=int, nargs="+", default=[1, 8, 32, 128])
+    parser.add_argument("--steps-budget", type=float, default=40e6,
+                        help="step slots per throughput measurement")
+    parser.add_argument("--skip-full", action="store_true")
+    parser.add_argument("--listing", action="store_true",
+                        help="the C++ listing's pendulum (m = 15, L = 1.5)")
+    args = parser.parse_args()
+    print_machine()
+    physics = Q.phys.PendulumParams(mass=15.0, length=1.5) if args.listing else None
+    env = task.make_params(physics, variant="tabular")
+    qp = Q.QParams()
+    print(f"pendulum dt={env.dt:.7f}s, {env.max_steps} step slots per episode, "
+          f"devices={jax.device_count()}")
+    head = ("R", "compile s", "run s", "M slots/s", "M useful/s")
+    print(f"{head[0]:>5} {head[1]:>10} {head[2]:>8} {head[3]:>10} {head[4]:>11}")
+    for r in args.learners:
+        episodes = max(1, int(args.steps_budget / (r * env.max_steps)))
+        row = throughput(r, episodes, env, qp)
+        print(f"{r:>5} {row['compile_s']:>10.2f} {row['run_s']:>8.2f} "
+              f"{row['slots_per_s'] / 1e6:>10.2f} {row['useful_per_s'] / 1e6:>11.2f}")
+    if not args.skip_full:
+        full = full_run(env, qp)
+        total = full["compile_s"] + full["run_s"]
+        print(f"full run: 1 learner x {qp.episodes:,} episodes: {full['run_s']:.1f} s "
+              f"run + {full['compile_s']:.1f} s compile = {total:.1f} s; "
+              f"{full['useful_steps'] / full['run_s'] / 1e6:.2f} M useful steps/s; "
+              f"thesis C++ ~{THESIS_CPP_S:.0f} s -> {THESIS_CPP_S / total:.1f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,122 @@
+"""The ``neatq`` command line: ``neatq train``, ``neatq evaluate``, ``neatq tasks``.
+
+User mistakes (bad configs, overrides, run directories) print one line
+``neatq: error: ...`` and exit 2; Ctrl-C exits 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from neatq_jax import __version__, experiments
+from neatq_jax import config as C
+from neatq_jax.progress import Progress
+from neatq_jax.rundir import RunDir, dumps
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="neatq",
+        description="NEAT+Q and the 2007 torso-biped thesis experiments in JAX.",
+    )
+    parser.add_argument("--version", action="version", version=f"neatq {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    train = sub.add_parser(
+        "train",
+        help="run an experiment from a TOML config",
+        description="Run the experiment named by the config's `task` key and write "
+        "a run directory (config.toml, metrics.jsonl, summary.json, artefacts).",
+    )
+    train.add_argument("config", help="path to a TOML config, e.g. configs/*.toml")
+    train.add_argument("--out", help="run directory (default: runs/<config>-<time>)")
+    train.add_argument("--seed", type=int, help="override the config's seed")
+    train.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one config value (repeatable), e.g. qlearning.episodes=1000",
+    )
+    train.add_argument(
+        "--force",
+        action="store_true",
+        help="reuse an --out directory that holds another run",
+    )
+    train.add_argument("--quiet", action="store_true", help="no progress output")
+
+    evaluate = sub.add_parser(
+        "evaluate",
+        help="re-run the evaluation of a finished run",
+        description="Re-run the greedy evaluation from a run directory's saved "
+        "solution and print its metrics as JSON.",
+    )
+    evaluate.add_argument("run_dir", help="a run directory written by `neatq train`")
+
+    sub.add_parser(
+        "tasks",
+        help="list the experiments a config can name",
+        description="List the values `task = ...` can take.",
+    )
+    return parser
+
+
+def _train(args: argparse.Namespace) -> int:
+    if args.seed is not None and args.seed < 0:
+        raise C.ConfigError(f"--seed: must be >= 0, got {args.seed}")
+    cfg, module = experiments.load(args.config, args.overrides, args.seed)
+    out = (
+        args.out
+        or Path("runs") / f"{Path(args.config).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
+    run = RunDir.create(out, force=args.force)
+    run.write_config(cfg)
+    progress = Progress(quiet=args.quiet)
+    progress.message(
+        f"neatq: task {cfg['task']}, seed {cfg['seed']}, run dir {run.path}"
+    )
+    summary = module.train(cfg, run, progress)
+    headline = {k: v for k, v in summary.items() if not isinstance(v, dict | list)}
+    print(dumps(headline))
+    progress.message(f"neatq: wrote {run.file('summary.json')}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    path = Path(args.run_dir)
+    if not (path / "config.toml").is_file():
+        raise C.ConfigError(f"{path}: not a run directory (no config.toml)")
+    run = RunDir(path)
+    cfg = run.read_config()
+    module = experiments.module_for(cfg.get("task"))
+    if not hasattr(module, "evaluate"):
+        raise C.ConfigError(f"task {cfg['task']!r} has no separate evaluation")
+    print(dumps(module.evaluate(run)))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``neatq`` console script; returns the exit code."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "train":
+            return _train(args)
+        if args.command == "evaluate":
+            return _evaluate(args)
+        for name in sorted(experiments.TASKS):
+            print(name)
+        return 0
+    except C.ConfigError as err:
+        print(f"neatq: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("neatq: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

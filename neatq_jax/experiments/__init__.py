@@ -1,0 +1,67 @@
+"""Experiment registry: ``task = "..."`` in a config picks one of these modules.
+
+An experiment module exposes:
+
+- ``SCHEMA``: its config schema (see :mod:`neatq_jax.config`);
+- ``validate(cfg)``: cross-field checks that raise ``ConfigError``;
+- ``train(cfg, run, progress) -> dict``: runs it into a
+  :class:`~neatq_jax.rundir.RunDir` and returns the summary it wrote;
+- optionally ``evaluate(run) -> dict``: re-runs the evaluation of a finished run.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from neatq_jax import config as C
+
+TASKS: dict[str, str] = {
+    "pendulum_qtable": "neatq_jax.experiments.pendulum_qtable",
+    # "xor" is registered once its experiment lands.
+}
+
+
+def top_fields(task: str) -> dict[str, C.Field]:
+    """The top-level fields every experiment shares: ``task`` and ``seed``."""
+    return {
+        "task": C.choice(task, tuple(TASKS), "which experiment this config runs"),
+        "seed": C.integer(0, "PRNG seed of the whole run", lo=0, hi=2**31 - 1),
+    }
+
+
+def checkpoint_section() -> dict[str, C.Field]:
+    """The ``[checkpoint]`` section every experiment shares."""
+    return {
+        "every": C.integer(1, "checkpoint every N generations (or chunks)", lo=1),
+        "keep": C.integer(3, "how many recent checkpoints to keep", lo=1),
+    }
+
+
+def module_for(task: Any) -> ModuleType:
+    """Import the experiment module of ``task``; unknown names raise ConfigError."""
+    if not isinstance(task, str):
+        raise C.ConfigError(
+            "task: missing or not a string; one of " + ", ".join(sorted(TASKS))
+        )
+    if task not in TASKS:
+        raise C.ConfigError(
+            f"task: unknown task {task!r}{C.did_you_mean(task, TASKS)}; "
+            "one of " + ", ".join(sorted(TASKS))
+        )
+    return importlib.import_module(TASKS[task])
+
+
+def load(
+    path: str | Path, overrides: list[str] | None = None, seed: int | None = None
+) -> tuple[C.Config, ModuleType]:
+    """Read, override and validate a config file; return it with its experiment."""
+    raw = C.apply_overrides(C.read_toml(path), list(overrides or []))
+    if seed is not None:
+        raw["seed"] = seed
+    module = module_for(raw.get("task"))
+    cfg = C.resolve(raw, module.SCHEMA)
+    module.validate(cfg)
+    return cfg, module

@@ -1,0 +1,1 @@
+"""Pure, jit-compiled dynamics (no RL): pendulum and three-link walker."""

@@ -1,0 +1,174 @@
+"""The ``neatq`` CLI: a smoke run, the run directory, and clean errors on bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from neatq_jax import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "configs" / "smoke_qtable.toml"
+
+
+def _write(tmp_path: Path, text: str) -> str:
+    path = tmp_path / "cfg.toml"
+    path.write_text(text)
+    return str(path)
+
+
+BASE = 'task = "pendulum_qtable"\n[qlearning]\nepisodes = 10\n'
+
+BAD_CONFIGS = [
+    (
+        "unknown key",
+        BASE + "epsilonn = 0.1\n",
+        "qlearning.epsilonn",
+        "did you mean 'epsilon'",
+    ),
+    ("unknown section", BASE + "[pendulm]\nmass = 1.0\n", "[pendulm]", "did you mean"),
+    (
+        "wrong type",
+        BASE.replace("10", '"ten"'),
+        "qlearning.episodes",
+        "expected an integer",
+    ),
+    (
+        "bool for int",
+        BASE.replace("10", "true"),
+        "qlearning.episodes",
+        "expected an integer",
+    ),
+    ("episodes <= 0", BASE.replace("10", "0"), "qlearning.episodes", ">= 1"),
+    ("epsilon > 1", BASE + "epsilon = 1.5\n", "qlearning.epsilon", "in [0.0, 1.0]"),
+    ("negative mass", BASE + "[pendulum]\nmass = -1.0\n", "pendulum.mass", "> 0.0"),
+    (
+        "torque too big",
+        BASE + "[pendulum]\nmax_torque = 200.0\n",
+        "max_torque",
+        "swing up",
+    ),
+    ("malformed toml", BASE + "gamma = = 0.9\n", "malformed TOML", "line"),
+    ("unknown task", 'task = "pendulum_qtabel"\n', "unknown task", "did you mean"),
+    ("missing task", "[qlearning]\nepisodes = 3\n", "task", "one of"),
+    ("nan", BASE + "gamma = nan\n", "qlearning.gamma", "finite"),
+]
+
+
+@pytest.mark.parametrize(
+    "text,needle,hint", [c[1:] for c in BAD_CONFIGS], ids=[c[0] for c in BAD_CONFIGS]
+)
+def test_bad_config_is_one_line_exit_2(tmp_path, capsys, text, needle, hint):
+    code = cli.main(["train", _write(tmp_path, text), "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("neatq: error: ") and err.count("\n") == 1, err
+    assert needle in err and hint in err, err
+    assert not (tmp_path / "run").exists()  # nothing half-written
+
+
+BAD_ARGS = [
+    ("missing file", ["train", "/nonexistent/x.toml"], "config file not found"),
+    ("directory", ["train", "/tmp"], "is a directory"),
+    (
+        "set no equals",
+        ["train", str(SMOKE), "--set", "qlearning.episodes"],
+        "section.key=value",
+    ),
+    (
+        "set bad key",
+        ["train", str(SMOKE), "--set", "qlearning.nope=1"],
+        "qlearning.nope",
+    ),
+    (
+        "set bad value",
+        ["train", str(SMOKE), "--set", "qlearning.gamma=2"],
+        "qlearning.gamma",
+    ),
+    ("set deep path", ["train", str(SMOKE), "--set", "a.b.c=1"], "section.key"),
+    ("negative seed", ["train", str(SMOKE), "--seed", "-1"], "--seed"),
+    ("evaluate non-run", ["evaluate", "/tmp"], "not a run directory"),
+]
+
+
+@pytest.mark.parametrize(
+    "argv,needle", [c[1:] for c in BAD_ARGS], ids=[c[0] for c in BAD_ARGS]
+)
+def test_bad_arguments_are_one_line_exit_2(capsys, argv, needle):
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and needle in err, err
+
+
+def test_console_script_runs_smoke_and_refuses_reuse(tmp_path):
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "neatq_jax.cli",
+        "train",
+        str(SMOKE),
+        "--out",
+        str(out),
+        "--set",
+        "qlearning.episodes=600",
+        "--set",
+        "qlearning.chunk_episodes=300",
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "300/600 episodes" in done.stderr  # progress between chunks
+    for name in (
+        "config.toml",
+        "metrics.jsonl",
+        "summary.json",
+        "qtable.npy",
+        "trajectory.csv",
+    ):
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["learners"] == 2 and len(summary["per_learner"]) == 2
+    for key in (
+        "wall_time_s",
+        "env_steps",
+        "env_steps_per_s",
+        "success_count",
+        "zero_torque_fraction_mean",
+    ):
+        assert key in summary
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(line)["episodes"] for line in lines] == [300, 600]
+    assert "episodes = 600" in (out / "config.toml").read_text()
+    traj = (out / "trajectory.csv").read_text().splitlines()
+    assert traj[0] == "learner,t,theta,theta_dot,torque"
+    assert len(traj) == 1 + 2 * summary["steps_per_episode"]
+    # A second run into the same directory is refused without a traceback.
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2
+    assert (
+        again.stderr.strip().count("\n") == 0 and "already holds a run" in again.stderr
+    )
+    # evaluate re-runs the greedy rollouts from the saved tables.
+    ev = subprocess.run(
+        [sys.executable, "-m", "neatq_jax.cli", "evaluate", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert ev.returncode == 0, ev.stderr
+    assert json.loads(ev.stdout)["per_learner"] == summary["per_learner"]
+
+
+def test_help_on_every_command(capsys):
+    for argv in (
+        ["--help"],
+        ["train", "--help"],
+        ["evaluate", "--help"],
+        ["tasks", "--help"],
+    ):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(argv)
+        assert exc.value.code == 0
+        assert "usage: neatq" in capsys.readouterr().out
