@@ -20,7 +20,9 @@ from neatq_jax import config as C
 
 TASKS: dict[str, str] = {
     "pendulum_qtable": "neatq_jax.experiments.pendulum_qtable",
-    # "xor" is registered once its experiment lands.
+    "pendulum_neatq": "neatq_jax.experiments.pendulum_neatq",
+    "walker_neatq": "neatq_jax.experiments.walker_neatq",
+    "xor": "neatq_jax.experiments.xor",
 }
 
 

@@ -93,7 +93,7 @@ def xor_outputs(pop: G.Population, params: G.NeatParams) -> jax.Array:
 def xor_fitness(pop: G.Population, params: G.NeatParams) -> tuple[jax.Array, jax.Array]:
     """Fitness (4 − Σ|error|)² `[P]` and whether each genome solves XOR `[P]`."""
     out = xor_outputs(pop, params)
-    target = jnp.asarray(XOR_TARGETS)
+    target = jnp.asarray(XOR_TARGETS)[None, :]
     fitness = (4.0 - jnp.sum(jnp.abs(out - target), axis=-1)) ** 2
     solved = jnp.all(jnp.where(target > 0.5, out > 0.5, out < 0.5), axis=-1)
     return fitness, solved

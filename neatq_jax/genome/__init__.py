@@ -1,0 +1,71 @@
+"""Padded-tensor NEAT: genomes as fixed-size arrays, the thesis' operators, ask/tell.
+
+No physics and no RL live here. See `layout` for the array layout, `network` for
+the relaxation forward pass and `evolve` for the public entry points.
+"""
+
+from neatq_jax.genome.evolve import EvolveResult, NeatState, ask, evolve, init, tell
+from neatq_jax.genome.innovation import InnovationRecord
+from neatq_jax.genome.layout import (
+    INNOV_UNUSED,
+    KIND_BIAS,
+    KIND_HIDDEN,
+    KIND_INPUT,
+    KIND_OUTPUT,
+    KIND_UNUSED,
+    Genome,
+    Population,
+    init_population,
+    make_genome,
+    num_enabled,
+    num_genes,
+    num_hidden,
+    output_slots,
+    stack,
+    take,
+)
+from neatq_jax.genome.network import (
+    activate,
+    dense_weights,
+    forward,
+    max_iterations,
+    relax,
+    write_back_weights,
+)
+from neatq_jax.genome.params import NeatParams
+from neatq_jax.genome.speciation import GeneSet, distance
+
+__all__ = [
+    "INNOV_UNUSED",
+    "KIND_BIAS",
+    "KIND_HIDDEN",
+    "KIND_INPUT",
+    "KIND_OUTPUT",
+    "KIND_UNUSED",
+    "EvolveResult",
+    "GeneSet",
+    "Genome",
+    "InnovationRecord",
+    "NeatParams",
+    "NeatState",
+    "Population",
+    "activate",
+    "ask",
+    "dense_weights",
+    "distance",
+    "evolve",
+    "forward",
+    "init",
+    "init_population",
+    "make_genome",
+    "max_iterations",
+    "num_enabled",
+    "num_genes",
+    "num_hidden",
+    "output_slots",
+    "relax",
+    "stack",
+    "take",
+    "tell",
+    "write_back_weights",
+]

@@ -1,0 +1,310 @@
+"""Three-link walker as a gymnax-style functional task (SPEC §6, §8; walker listing).
+
+``reset(key, params) -> (obs, state)`` and
+``step(key, state, action, params) -> (obs, state, reward, terminated, truncated,
+info)`` are pure, jittable and vmappable (one walker per call; ``jax.vmap`` for
+batches); ``step`` auto-resets a finished episode, ``step_env`` does not.
+
+Actions are indices 0..5 into the [u_torso, u_swing] table ``physics.walker.ACTIONS``
+(Table 5.1). One step follows the listing's order exactly:
+
+1. activation of the action, held over the step;
+2. one RK4 step of the bodies and torque filter;
+3. reward R = (cos θ1 − cos θ1_prev)·sin θ3 on the post-step state;
+4. heel-strike guard (foot height of the previous step > 0, now ≤ 0, plus the
+   ``heel_strike`` conditions) and the plastic impact with the leg swap;
+5. cos θ1_prev and the foot height are stored from the POST-impact state, so the
+   relabelling jump of θ1 earns no reward;
+6. fall check (``physics.walker.terminated``), then truncation after ``max_steps``
+   (30 s = 6000 steps), which is the thesis' success.
+
+The observation is ``[8]``: the state clipped to the SPEC §6 bounds and scaled to
+[−1, 1]. States keep their dtype (float32 or float64) through every function.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from neatq_jax.physics import walker as phys
+
+NUM_ACTIONS = len(phys.ACTIONS)
+ZERO_TORQUE_ACTION = 2  # [0, 0]
+
+# Observation bounds (SPEC §6 table) for θ1, θ2, θ3, θ̇1, θ̇2, θ̇3; the torque rows
+# (±T3max, ±T2max) come from the physics params.
+_ANGLE_RATE_LOW = (math.pi / 4, 7 * math.pi / 6, math.pi / 3, -5.0, -10.0, -1.0)
+_ANGLE_RATE_HIGH = (3 * math.pi / 4, 11 * math.pi / 6, 2 * math.pi / 3, 1.0, 10.0, 1.0)
+
+# Thesis §5.3 gait of the solution network, for reports next to ``gait_metrics``.
+THESIS_GAIT = {
+    "steps": 42,
+    "distance_m": 9.36,
+    "mean_speed_last20_mps": 0.36,
+    "top_speed_mps": 0.48,
+    "dimensionless_speed": 0.12,
+}
+
+
+def _static(default: Any) -> Any:
+    return dataclasses.field(default=default, metadata=dict(static=True))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class EnvParams:
+    """Task parameters; build with :func:`make_params` so ``max_steps`` matches dt.
+
+    - ``physics``: walker constants (a pytree; ``torque_model`` is static there).
+    - ``episode_seconds``: episode length; reaching it is success (thesis: 30 s).
+    - ``max_steps`` (static): ``round(episode_seconds / physics.dt)``, the listing's
+      ``round(tend/tfinal)`` = 6000.
+    - ``quirk_first_reward_dt`` (static): the listing initialises
+      ``d_last = cos(θ1)*dt``, so its first reward subtracts cos θ1·dt instead of
+      cos θ1. False (default) uses cos θ1 of the start state, the evident intent;
+      True reproduces the listing. For the upright start cos θ1 = cos(π/2) ≈ 0, so
+      the two differ only by round-off there.
+    - ``dtype`` (static): float dtype of the state ``reset`` builds; None is JAX's
+      default float (float64 under x64, else float32).
+    """
+
+    physics: phys.WalkerParams = phys.WalkerParams()
+    episode_seconds: float = 30.0
+    max_steps: int = _static(6000)
+    quirk_first_reward_dt: bool = _static(False)
+    dtype: str | None = _static(None)
+
+
+class EnvState(NamedTuple):
+    """Walker task state. ``physics`` is [8]; every other field is a scalar array.
+
+    Positions are world x along the ground, with the episode's first stance foot at 0.
+    """
+
+    physics: jax.Array  # [θ1, θ2, θ3, θ̇1, θ̇2, θ̇3, T3, T2], stance foot at the origin
+    step: jax.Array  # steps taken this episode (int32)
+    prev_foot_height: jax.Array  # swing-foot height after the previous step
+    cos_theta1_prev: jax.Array  # the listing's d_last
+    strikes: jax.Array  # heel strikes this episode (int32)
+    stance_x: jax.Array  # world x of the current stance foot (sum of step lengths)
+    last_strike_step: jax.Array  # ``step`` at the latest strike, 0 if none (int32)
+
+
+def make_params(
+    physics: phys.WalkerParams | None = None,
+    *,
+    episode_seconds: float = 30.0,
+    quirk_first_reward_dt: bool = False,
+    dtype: str | None = None,
+) -> EnvParams:
+    """Task params with ``max_steps = round(episode_seconds / physics.dt)``."""
+    physics = physics or phys.WalkerParams()
+    max_steps = round(episode_seconds / physics.dt)
+    if max_steps < 1:
+        raise ValueError(f"episode_seconds={episode_seconds} is under one step")
+    return EnvParams(
+        physics=physics,
+        episode_seconds=episode_seconds,
+        max_steps=max_steps,
+        quirk_first_reward_dt=quirk_first_reward_dt,
+        dtype=dtype,
+    )
+
+
+def _float_dtype(params: EnvParams) -> jnp.dtype:
+    # None: JAX's default float, which follows the x64 flag at trace time.
+    return jnp.zeros((), params.dtype).dtype
+
+
+def observation_bounds(params: EnvParams, dtype=None) -> tuple[jax.Array, jax.Array]:
+    """Lower and upper input bounds (SPEC §6 table), each [8]."""
+    dtype = _float_dtype(params) if dtype is None else dtype
+    t3 = jnp.asarray(params.physics.T3max).astype(dtype)
+    t2 = jnp.asarray(params.physics.T2max).astype(dtype)
+    low = jnp.concatenate([jnp.asarray(_ANGLE_RATE_LOW, dtype), jnp.stack([-t3, -t2])])
+    high = jnp.concatenate([jnp.asarray(_ANGLE_RATE_HIGH, dtype), jnp.stack([t3, t2])])
+    return low, high
+
+
+def observation(state: EnvState, params: EnvParams) -> jax.Array:
+    """Network inputs [8]: the state clipped to the bounds, scaled to [−1, 1].
+
+    As the listing: (clip(x, lo, hi) − lo)/(hi − lo)·2 − 1; no angle wrapping.
+    """
+    x = state.physics
+    low, high = observation_bounds(params, x.dtype)
+    return (jnp.clip(x, low, high) - low) / (high - low) * 2 - 1
+
+
+def hip_x(state: EnvState, params: EnvParams) -> jax.Array:
+    """World x of the hip: stance-foot x + L1 cos θ1. Scalar."""
+    return state.stance_x + phys.points(state.physics, params.physics).hip[0]
+
+
+def reset(key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+    """Upright at rest (deterministic; ``key`` is unused, kept for the API).
+
+    Returns (obs [8], state). The previous foot height starts at 0 as in the
+    listing, so no heel strike can fire on the first step.
+    """
+    del key
+    dtype = _float_dtype(params)
+    x = phys.initial_state(dtype)
+    cos1 = jnp.cos(x[0])
+    if params.quirk_first_reward_dt:
+        cos1 = cos1 * jnp.asarray(params.physics.dt).astype(dtype)
+    zero_i = jnp.zeros((), jnp.int32)
+    state = EnvState(
+        physics=x,
+        step=zero_i,
+        prev_foot_height=jnp.zeros((), dtype),
+        cos_theta1_prev=cos1,
+        strikes=zero_i,
+        stance_x=jnp.zeros((), dtype),
+        last_strike_step=zero_i,
+    )
+    return observation(state, params), state
+
+
+def step_env(
+    state: EnvState, action: jax.Array, params: EnvParams
+) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
+    """One 5 ms step without auto-reset, in the listing's order (module docstring).
+
+    action: int scalar in 0..5. Returns (obs [8], state, reward, terminated,
+    truncated, info) with scalar reward/flags and info:
+
+    - ``"strike"``: a heel strike (and leg swap) happened this step;
+    - ``"success"``: the episode reached ``episode_seconds`` without falling;
+    - ``"activation"``: [2] [u_torso, u_swing] applied;
+    - ``"stance_x"``, ``"hip_x"``: world x of the stance foot and hip after the
+      step, so ``gait_metrics`` can use ``step``'s outputs despite auto-reset.
+    """
+    p = params.physics
+    x0 = state.physics
+    dtype = x0.dtype
+    activation = phys.action_to_activation(action, dtype)
+    x = phys.rk4_step(x0, activation, p)
+    reward = (jnp.cos(x[0]) - state.cos_theta1_prev) * jnp.sin(x[2])
+
+    strike = phys.heel_strike(x, state.prev_foot_height, p)
+    # The new stance foot is the old swing foot; its x is this step's length.
+    step_length = phys.points(x, p).swing_foot[0]
+    x = jnp.where(strike, phys.impact(x, p), x)
+    stance_x = state.stance_x + jnp.where(strike, step_length, 0)
+
+    step = state.step + 1
+    terminated = phys.terminated(x)
+    truncated = (step >= params.max_steps) & ~terminated
+    new_state = EnvState(
+        physics=x,
+        step=step,
+        prev_foot_height=phys.foot_height(x, p),  # post-impact, as the listing
+        cos_theta1_prev=jnp.cos(x[0]),  # post-impact: the relabelling earns nothing
+        strikes=state.strikes + strike.astype(jnp.int32),
+        stance_x=stance_x,
+        last_strike_step=jnp.where(strike, step, state.last_strike_step),
+    )
+    info = {
+        "strike": strike,
+        "success": truncated,
+        "activation": activation,
+        "stance_x": stance_x,
+        "hip_x": hip_x(new_state, params),
+    }
+    obs = observation(new_state, params)
+    return obs, new_state, reward, terminated, truncated, info
+
+
+def step(
+    key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
+    """One step; a finished episode (fall or 30 s) is replaced by a fresh ``reset``.
+
+    Same returns as :func:`step_env`; reward, flags and info describe the step taken.
+    """
+    obs, new_state, reward, terminated, truncated, info = step_env(
+        state, action, params
+    )
+    reset_obs, reset_state = reset(key, params)
+    done = terminated | truncated
+    # astype: the reset state follows params.dtype, the running one the caller's.
+    new_state = jax.tree.map(
+        lambda r, s: jnp.where(done, r.astype(s.dtype), s), reset_state, new_state
+    )
+    obs = jnp.where(done, reset_obs.astype(obs.dtype), obs)
+    return obs, new_state, reward, terminated, truncated, info
+
+
+def gait_metrics(
+    strike: np.ndarray,
+    stance_x: np.ndarray,
+    hip_x: np.ndarray,
+    params: EnvParams,
+    done: np.ndarray | None = None,
+    last_n: int = 20,
+) -> dict[str, Any]:
+    """Thesis gait metrics (§5.3) of one rollout that starts from ``reset``.
+
+    Inputs are per step, [T], after each step (``info`` or the post-step state):
+    ``strike`` (bool), ``stance_x`` and ``hip_x`` (world x, m). If ``done`` [T] is
+    given, the rollout is cut after its first True (for fixed-length scans). Step k
+    is the stretch between strikes k−1 and k, with strike 0 the start (x = 0,
+    t = 0); strike at array index i happens at t = (i + 1)·dt.
+
+    - ``steps``: heel strikes;
+    - ``distance_m``: sum of step lengths, the world x of the last stance foot
+      (foot to foot, so independent of where the hip ends);
+    - ``hip_distance_m``: hip x displacement over the rollout (start hip x = 0);
+    - ``mean_speed_last20_mps``: the last ``last_n`` steps' length over their
+      duration (all steps if fewer; None without strikes);
+    - ``top_speed_mps``: max over steps of step length / step duration;
+    - ``dimensionless_speed``: ``mean_speed_last20_mps`` / √(g·L1);
+    - ``mean_step_length_m`` and ``mean_step_length_L1``: distance / steps;
+    - ``duration_s``, ``success`` (reached ``max_steps``).
+    """
+    strike = np.asarray(strike, bool)
+    stance_x = np.asarray(stance_x, np.float64)
+    hip_x = np.asarray(hip_x, np.float64)
+    if done is not None:
+        hits = np.flatnonzero(np.asarray(done, bool))
+        if hits.size:
+            end = hits[0] + 1
+            strike, stance_x, hip_x = strike[:end], stance_x[:end], hip_x[:end]
+    dt = float(params.physics.dt)
+    idx = np.flatnonzero(strike)
+    xs = np.concatenate([[0.0], stance_x[idx]])
+    ts = np.concatenate([[0.0], (idx + 1) * dt])
+    n = idx.size
+    lengths, durations = np.diff(xs), np.diff(ts)
+    distance = float(xs[-1])
+    if n:
+        m = min(last_n, n)
+        mean_speed = float((xs[-1] - xs[-1 - m]) / (ts[-1] - ts[-1 - m]))
+        top_speed = float(np.max(lengths / durations))
+        dimensionless = mean_speed / math.sqrt(
+            float(params.physics.g) * float(params.physics.L1)
+        )
+        step_length = distance / n
+    else:
+        mean_speed = top_speed = dimensionless = step_length = None
+    return {
+        "steps": int(n),
+        "distance_m": distance,
+        "hip_distance_m": float(hip_x[-1]) if hip_x.size else 0.0,
+        "mean_speed_last20_mps": mean_speed,
+        "top_speed_mps": top_speed,
+        "dimensionless_speed": dimensionless,
+        "mean_step_length_m": step_length,
+        "mean_step_length_L1": (
+            None if step_length is None else step_length / float(params.physics.L1)
+        ),
+        "duration_s": strike.size * dt,
+        "success": bool(strike.size >= params.max_steps),
+    }
