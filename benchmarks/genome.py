@@ -38,10 +38,11 @@ def machine_info() -> str:
             cpu = next(ln.split(":", 1)[1].strip() for ln in f if "model name" in ln)
     except (OSError, StopIteration):
         pass
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     return (
         f"machine: {cpu}, {os.cpu_count()} cores, {platform.system()} "
-        f"{platform.release()}\npython {platform.python_version()}, jax "
-        f"{jax.__version__}, device {jax.devices()[0]}"
+        f"{platform.release()}, load average {load}\npython "
+        f"{platform.python_version()}, jax {jax.__version__}, device {jax.devices()[0]}"
     )
 
 
@@ -91,14 +92,16 @@ def bench_forward(repeats: int) -> None:
     print(f"  activate, W prebuilt:          {t * 1e3:7.3f} ms  -> "
           f"{p.pop_size / t / 1e6:6.3f} M network-evals/s; relaxation iterations "
           f"mean {iters.mean():.1f}, max {iters.max()}")  # fmt: skip
-    for batch in (16, 128):
+    # A vmapped while_loop runs until its slowest lane has converged, so a batch
+    # costs (max iterations over the batch) × (per-iteration cost of the batch).
+    many = jax.jit(jax.vmap(jax.vmap(G.relax, (None, None, 0, None)), (0, 0, 0, 0)))
+    for batch in (16, 64):
         xb = jax.random.uniform(key, (p.pop_size, batch, p.n_inputs), minval=-1.0)
-        many = jax.jit(
-            jax.vmap(lambda g, xs: jax.vmap(lambda x: G.forward(g, x, p))(xs))
-        )
-        t = median_time(lambda xb=xb, many=many: many(pop, xb), repeats)
-        print(f"  forward, {batch:3d} inputs per network: {t * 1e3:7.3f} ms  -> "
-              f"{p.pop_size * batch / t / 1e6:6.3f} M network-evals/s")  # fmt: skip
+        iters = np.asarray(many(w, pop.node_kind, xb, cap)[1])
+        t = median_time(lambda xb=xb: many(w, pop.node_kind, xb, cap), repeats)
+        print(f"  activate, {batch:3d} inputs per network: {t * 1e3:7.3f} ms  -> "
+              f"{p.pop_size * batch / t / 1e6:6.3f} M network-evals/s; iterations "
+              f"mean {iters.mean():.1f}, max {iters.max()}")  # fmt: skip
 
 
 def bench_tell(sizes: list[int], repeats: int) -> None:

@@ -1,12 +1,15 @@
 """The ``neatq`` command line: ``neatq train``, ``neatq evaluate``, ``neatq tasks``.
 
-User mistakes (bad configs, overrides, run directories) print one line
-``neatq: error: ...`` and exit 2; Ctrl-C exits 130.
+User mistakes (bad configs, overrides, run directories, missing checkpoints)
+print one line ``neatq: error: ...`` and exit 2. During training, SIGINT/SIGTERM
+save a checkpoint and exit 130/143 with the ``neatq train --resume`` line to
+continue; a second Ctrl-C aborts at once (exit 130, earlier checkpoints kept).
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from pathlib import Path
@@ -29,9 +32,21 @@ def _parser() -> argparse.ArgumentParser:
         "train",
         help="run an experiment from a TOML config",
         description="Run the experiment named by the config's `task` key and write "
-        "a run directory (config.toml, metrics.jsonl, summary.json, artefacts).",
+        "a run directory (config.toml, metrics.jsonl, summary.json, checkpoints, "
+        "artefacts). `--resume RUN_DIR` continues a stopped run from its latest "
+        "checkpoint.",
     )
-    train.add_argument("config", help="path to a TOML config, e.g. configs/*.toml")
+    train.add_argument(
+        "config",
+        nargs="?",
+        help="path to a TOML config, e.g. configs/*.toml (optional with --resume: "
+        "then RUN_DIR/config.toml is used)",
+    )
+    train.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        help="continue the run in RUN_DIR from its latest complete checkpoint",
+    )
     train.add_argument("--out", help="run directory (default: runs/<config>-<time>)")
     train.add_argument("--seed", type=int, help="override the config's seed")
     train.add_argument(
@@ -45,7 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--force",
         action="store_true",
-        help="reuse an --out directory that holds another run",
+        help="reuse an --out directory that holds another run; with --resume, "
+        "accept a config that differs from the saved one",
     )
     train.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -68,6 +84,10 @@ def _parser() -> argparse.ArgumentParser:
 def _train(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise C.ConfigError(f"--seed: must be >= 0, got {args.seed}")
+    if args.resume is not None:
+        return _resume(args)
+    if args.config is None:
+        raise C.ConfigError("train: give a CONFIG file, or --resume RUN_DIR")
     cfg, module = experiments.load(args.config, args.overrides, args.seed)
     out = (
         args.out
@@ -79,7 +99,45 @@ def _train(args: argparse.Namespace) -> int:
     progress.message(
         f"neatq: task {cfg['task']}, seed {cfg['seed']}, run dir {run.path}"
     )
-    summary = module.train(cfg, run, progress)
+    return _finish(module.train(cfg, run, progress), run, progress)
+
+
+def _resume(args: argparse.Namespace) -> int:
+    """``train --resume RUN_DIR [CONFIG]``: check the config, then continue."""
+    from neatq_jax.checkpoint import CheckpointError, checkpoint_steps  # jax: lazy
+
+    if args.out is not None:
+        raise C.ConfigError("--out: not used with --resume (the run dir is RUN_DIR)")
+    run = RunDir.open(args.resume)
+    if not checkpoint_steps(run.path):
+        raise CheckpointError(
+            f"--resume {run.path}: no checkpoint in it; start the run again "
+            "without --resume"
+        )
+    saved, _ = experiments.load(run.file("config.toml"))
+    cfg, module = experiments.load(
+        args.config or run.file("config.toml"), args.overrides, args.seed
+    )
+    if not getattr(module, "RESUMABLE", False):
+        raise C.ConfigError(f"task {cfg['task']!r} does not support --resume yet")
+    changed = C.diff_keys(saved, cfg)
+    if changed and not args.force:
+        raise C.ConfigError(
+            f"--resume {run.path}: config differs from the run's saved config in: "
+            f"{', '.join(changed)}; pass --force to resume with it anyway"
+        )
+    if changed:
+        run.write_config(cfg)
+    progress = Progress(quiet=args.quiet)
+    progress.message(
+        f"neatq: task {cfg['task']}, seed {cfg['seed']}, resuming run dir {run.path}"
+    )
+    summary = module.train(cfg, run, progress, resume=True, force=args.force)
+    return _finish(summary, run, progress)
+
+
+def _finish(summary: dict, run: RunDir, progress: Progress) -> int:
+    """Print the summary's headline numbers as one JSON line."""
     headline = {k: v for k, v in summary.items() if not isinstance(v, dict | list)}
     print(dumps(headline))
     progress.message(f"neatq: wrote {run.file('summary.json')}")
@@ -102,6 +160,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``neatq`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
+    # orbax logs failures as multi-line tracebacks; neatq reports them in one line.
+    logging.getLogger("absl").setLevel(logging.CRITICAL)
     try:
         if args.command == "train":
             return _train(args)
@@ -113,9 +173,9 @@ def main(argv: list[str] | None = None) -> int:
     except C.ConfigError as err:
         print(f"neatq: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("neatq: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:  # checkpoint.Interrupted is one, too
+        print(f"neatq: {str(err) or 'interrupted'}", file=sys.stderr)
+        return getattr(err, "exit_code", 130)
 
 
 if __name__ == "__main__":

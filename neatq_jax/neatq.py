@@ -83,12 +83,17 @@ class QParams:
 
 
 class Task(NamedTuple):
-    """A gymnax-style task: ``reset(key, p)`` and ``step_env(state, action, p)``."""
+    """A gymnax-style task: ``reset(key, p)`` and ``step_env(state, action, p)``.
+
+    ``trace(state, info) -> [F]`` picks what to record at each step of the solving
+    episode, whose trajectory is returned; ``params.max_steps`` bounds an episode.
+    """
 
     reset: Callable[..., Any]
     step_env: Callable[..., Any]
     params: Any
     num_actions: int
+    trace: Callable[[Any, dict[str, jax.Array]], jax.Array]
 
 
 def learning_rate_schedule(episodes: jax.Array, qp: QParams) -> jax.Array:
@@ -193,8 +198,9 @@ def autodiff_update(
     """
 
     def loss(w):
-        y = relax_unrolled(w, node_kind, obs_old, max_iters, qp.autodiff_iters,
-                           no_change_threshold)
+        y = relax_unrolled(
+            w, node_kind, obs_old, max_iters, qp.autodiff_iters, no_change_threshold
+        )
         return 0.5 * (jax.lax.stop_gradient(target_over_c) - y[out_slot]) ** 2
 
     grad = jnp.where(mask, jax.grad(loss)(w), 0.0)
@@ -217,6 +223,10 @@ class GenerationResult(NamedTuple):
     solved: jax.Array  # bool: an episode met the success criterion
     solved_individual: jax.Array  # int32, −1 if not solved
     solved_weights: jax.Array  # [N, N] learned weights of the solver
+    solved_return: jax.Array  # float32 return of the solving episode
+    solved_state: Any  # task state at the end of the solving episode
+    solved_trace: jax.Array  # [T, F] per-step ``task.trace`` of that episode
+    solved_length: jax.Array  # int32 steps of that episode (rows of the trace)
 
 
 class _Lanes(NamedTuple):
@@ -234,6 +244,8 @@ class _Lanes(NamedTuple):
     ret: jax.Array  # [L] episode return so far
     ended: jax.Array  # [L] bool: the episode ended on the last step
     bad: jax.Array  # [L] bool: the episode hit NaN/inf
+    length: jax.Array  # [L] int32 steps taken this episode
+    trace: jax.Array  # [L, T, F] per-step record of this episode
 
 
 class _Individuals(NamedTuple):
@@ -243,6 +255,32 @@ class _Individuals(NamedTuple):
     ret_sq: jax.Array  # [P]
     last_ret: jax.Array  # [P]
     running: jax.Array  # [P] bool
+
+
+class _Counts(NamedTuple):
+    env_steps: jax.Array  # int32 environment steps taken
+    lane_steps: jax.Array  # int32 loop steps × lanes
+    episodes: jax.Array  # int32 finished episodes
+    nan_episodes: jax.Array  # int32 episodes ended by NaN/inf
+
+
+class _Solution(NamedTuple):
+    found: jax.Array  # bool
+    individual: jax.Array  # int32, −1 if none
+    weights: jax.Array  # [N, N] learned weights at the moment of success
+    ret: jax.Array  # float32 return of the solving episode
+    state: Any  # task state then
+    length: jax.Array  # int32 steps of the episode
+    trace: jax.Array  # [T, F] per-step ``task.trace``
+
+
+class _Carry(NamedTuple):
+    lanes: _Lanes
+    indiv: _Individuals
+    started: jax.Array  # int32 episodes started
+    k: jax.Array  # int32 loop step
+    counts: _Counts
+    solution: _Solution
 
 
 def lane_sharding(n_lanes: int) -> jax.sharding.NamedSharding | None:
@@ -298,8 +336,9 @@ def run_generation(
     lane_ids = jnp.arange(n_lanes, dtype=jnp.int32)
 
     def forward(w, ind, obs):
-        return net.relax(w, kind_all[ind], obs, iters_all[ind],
-                         neat.no_change_threshold)[0]
+        return net.relax(
+            w, kind_all[ind], obs, iters_all[ind], neat.no_change_threshold
+        )[0]
 
     def choose(indiv: _Individuals, free: jax.Array, started: jax.Array):
         """Individuals for the free lanes (−1 when the budget is spent)."""
@@ -339,6 +378,7 @@ def run_generation(
             w=sel(indiv.w[safe], lanes.w),
             pending=lanes.pending & ~got,
             ret=jnp.where(got, 0.0, lanes.ret),
+            length=jnp.where(got, 0, lanes.length),
             ended=lanes.ended & ~got,
             bad=lanes.bad & ~got,
         )
@@ -371,9 +411,8 @@ def run_generation(
         )
         return lanes, indiv, jnp.sum(fin, dtype=jnp.int32), nans
 
-    def step(carry):
-        (lanes, indiv, started, k, env_steps, lane_steps, done_eps, nan_eps,
-         solved, solved_ind, solved_w) = carry
+    def step(carry: _Carry) -> _Carry:
+        lanes, indiv, started, k = carry.lanes, carry.indiv, carry.started, carry.k
         key_k = jax.random.fold_in(key, k)
         k_explore, k_action, k_reset = jax.random.split(key_k, 3)
         active = lanes.ind >= 0
@@ -394,15 +433,29 @@ def run_generation(
             do_update = do_update & ~lanes.pending_terminal
         if qp.td_update == "seed":
             w_upd = seed_update(
-                lanes.w, mask_all[safe], lanes.y_old, out0 + lanes.credited, delta,
-                hidden_all[safe], qp.learning_rate,
+                lanes.w,
+                mask_all[safe],
+                lanes.y_old,
+                out0 + lanes.credited,
+                delta,
+                hidden_all[safe],
+                qp.learning_rate,
             )
         else:
             w_upd = jax.vmap(
                 lambda w, m, kd, o, it, s, t, a: autodiff_update(
-                    w, m, kd, o, it, s, t, a, qp, neat.no_change_threshold)
-            )(lanes.w, mask_all[safe], kind_all[safe], lanes.obs_old, iters_all[safe],
-              out0 + lanes.credited, target / c, alpha)
+                    w, m, kd, o, it, s, t, a, qp, neat.no_change_threshold
+                )
+            )(
+                lanes.w,
+                mask_all[safe],
+                kind_all[safe],
+                lanes.obs_old,
+                iters_all[safe],
+                out0 + lanes.credited,
+                target / c,
+                alpha,
+            )
         w = _where_lanes(do_update, w_upd, lanes.w)
         lanes = lanes._replace(w=w, pending=lanes.pending & ~do_update)
 
@@ -427,6 +480,9 @@ def run_generation(
         ended = terminated | truncated | bad
         sel = lambda a, b: _where_lanes(acting, a, b)  # noqa: E731
         success = acting & info["success"] & finite
+        row = jnp.where(acting, lanes.length, max_steps)  # out of range: dropped
+        record = jax.vmap(task.trace)(env2, info).astype(jnp.float32)
+        trace = lanes.trace.at[lane_ids, row].set(record, mode="drop")
         lanes = lanes._replace(
             env=jax.tree.map(sel, env2, lanes.env),
             obs=sel(obs2, lanes.obs),
@@ -437,41 +493,41 @@ def run_generation(
             y_old=sel(y, lanes.y_old),
             credited=jnp.where(acting, credited, lanes.credited),
             y_credited=jnp.where(
-                acting, jnp.take_along_axis(y_out, credited[:, None], 1)[:, 0],
+                acting,
+                jnp.take_along_axis(y_out, credited[:, None], 1)[:, 0],
                 lanes.y_credited,
             ),
             ret=lanes.ret + jnp.where(acting & finite, reward, 0.0),
+            length=lanes.length + acting.astype(jnp.int32),
+            trace=trace,
             ended=lanes.ended | (acting & ended),
             bad=lanes.bad | bad,
         )
-        first_success = jnp.argmax(success)
-        now_solved = jnp.any(success) & ~solved
-        solved_ind = jnp.where(now_solved, lanes.ind[first_success], solved_ind)
-        solved_w = jnp.where(now_solved, lanes.w[first_success], solved_w)
-        solved = solved | now_solved
+        solution = _record_solution(carry.solution, success, lanes)
 
         # 4. Lanes that ended on the previous step switch individuals now.
         switching = active & ~acting
         lanes, indiv, fin, nans = finish_lanes(lanes, indiv, switching)
-        free = lanes.ind < 0
-        new_ind = choose(indiv, free, started)
+        new_ind = choose(indiv, lanes.ind < 0, started)
         lanes, indiv, started = start_lanes(lanes, indiv, new_ind, k_reset, started)
-        return (
-            constrain(lanes), indiv, started, k + 1,
-            env_steps + jnp.sum(acting, dtype=jnp.int32),
-            lane_steps + n_lanes,
-            done_eps + fin,
-            nan_eps + nans,
-            solved, solved_ind, solved_w,
+        counts = carry.counts
+        counts = _Counts(
+            env_steps=counts.env_steps + jnp.sum(acting, dtype=jnp.int32),
+            lane_steps=counts.lane_steps + n_lanes,
+            episodes=counts.episodes + fin,
+            nan_episodes=counts.nan_episodes + nans,
         )
+        return _Carry(constrain(lanes), indiv, started, k + 1, counts, solution)
 
-    def cond(carry):
-        lanes, _, started, *_rest = carry
-        solved = carry[8]
-        return ~solved & (jnp.any(lanes.ind >= 0) | (started < budget))
+    def cond(carry: _Carry) -> jax.Array:
+        busy = jnp.any(carry.lanes.ind >= 0) | (carry.started < budget)
+        return ~carry.solution.found & busy
 
     env_proto = task.reset(jax.random.key(0), task.params)[1]
     n_nodes = w_all.shape[-1]
+    max_steps = task.params.max_steps
+    info_proto = task.step_env(env_proto, jnp.int32(0), task.params)[-1]
+    trace_shape = (max_steps, task.trace(env_proto, info_proto).shape[-1])
     zeros_l = jnp.zeros((n_lanes,), jnp.float32)
     false_l = jnp.zeros((n_lanes,), jnp.bool_)
     lanes = _Lanes(
@@ -489,6 +545,8 @@ def run_generation(
         ret=zeros_l,
         ended=false_l,
         bad=false_l,
+        length=jnp.zeros((n_lanes,), jnp.int32),
+        trace=jnp.zeros((n_lanes, *trace_shape), jnp.float32),
     )
     indiv = _Individuals(
         w=w_all,
@@ -499,16 +557,24 @@ def run_generation(
         running=jnp.zeros((p_size,), jnp.bool_),
     )
     k_first, key = jax.random.split(key)
+    everyone = jnp.ones((n_lanes,), jnp.bool_)
     lanes, indiv, started = start_lanes(
-        lanes, indiv, choose(indiv, jnp.ones((n_lanes,), jnp.bool_), jnp.int32(0)),
-        k_first, jnp.int32(0),
+        lanes, indiv, choose(indiv, everyone, jnp.int32(0)), k_first, jnp.int32(0)
     )
     zero = jnp.int32(0)
-    carry = (constrain(lanes), indiv, started, zero, zero, zero, zero, zero, jnp.bool_(False),
-             UNSET, jnp.zeros((n_nodes, n_nodes), jnp.float32))
+    solution = _Solution(
+        found=jnp.bool_(False),
+        individual=UNSET,
+        weights=jnp.zeros((n_nodes, n_nodes), jnp.float32),
+        ret=jnp.float32(0.0),
+        state=env_proto,
+        length=zero,
+        trace=jnp.zeros(trace_shape, jnp.float32),
+    )
+    carry = _Carry(constrain(lanes), indiv, started, zero,
+                   _Counts(zero, zero, zero, zero), solution)
     out = jax.lax.while_loop(cond, step, carry)
-    (lanes, indiv, _, _, env_steps, lane_steps, done_eps, nan_eps, solved, solved_ind,
-     solved_w) = out
+    indiv, counts, sol = out.indiv, out.counts, out.solution
     e = jnp.maximum(indiv.episodes, 1).astype(jnp.float32)
     mean_return = indiv.ret_sum / e
     raw = indiv.last_ret if qp.fitness_last_episode else mean_return
@@ -518,13 +584,33 @@ def run_generation(
         episodes=indiv.episodes,
         mean_return=mean_return,
         weights=indiv.w,
-        env_steps=env_steps,
-        lane_steps=lane_steps,
-        episodes_done=done_eps,
-        nan_episodes=nan_eps,
-        solved=solved,
-        solved_individual=solved_ind,
-        solved_weights=solved_w,
+        env_steps=counts.env_steps,
+        lane_steps=counts.lane_steps,
+        episodes_done=counts.episodes,
+        nan_episodes=counts.nan_episodes,
+        solved=sol.found,
+        solved_individual=sol.individual,
+        solved_weights=sol.weights,
+        solved_return=sol.ret,
+        solved_state=sol.state,
+        solved_trace=sol.trace,
+        solved_length=sol.length,
+    )
+
+
+def _record_solution(sol: _Solution, success: jax.Array, lanes: _Lanes) -> _Solution:
+    """Keep the first lane whose episode met the success criterion ``[L]``."""
+    first = jnp.argmax(success)
+    now = jnp.any(success) & ~sol.found
+    pick = lambda new, old: jnp.where(now, new[first], old)  # noqa: E731
+    return _Solution(
+        found=sol.found | now,
+        individual=pick(lanes.ind, sol.individual),
+        weights=pick(lanes.w, sol.weights),
+        ret=pick(lanes.ret, sol.ret),
+        state=jax.tree.map(pick, lanes.env, sol.state),
+        length=pick(lanes.length, sol.length),
+        trace=pick(lanes.trace, sol.trace),
     )
 
 
@@ -558,13 +644,12 @@ def greedy_rollout(
     genome: Population,
     task: Task,
     neat: NeatParams,
-    num_steps: int,
-) -> tuple[Any, jax.Array, jax.Array, dict[str, jax.Array], jax.Array]:
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Deterministic greedy rollout (ε = 0, no learning) of one network ``w [N, N]``.
 
-    Returns per-step ``[T]`` stacks of the task state after the step, the action,
-    the reward, the ``info`` dict and whether the episode had already ended
-    (steps after the end repeat the final state with zero reward).
+    Runs one whole episode from ``reset``. Returns ``task.trace`` rows ``[T, F]``,
+    rewards ``[T]`` and a mask ``[T]`` of the steps taken before the episode ended
+    (later rows repeat the final state with zero reward).
     """
     out0 = neat.n_inputs + 1
     iters = net.max_iterations(genome, neat.iters_per_connection)
@@ -574,14 +659,14 @@ def greedy_rollout(
         y = net.relax(w, genome.node_kind, obs, iters, neat.no_change_threshold)[0]
         action = jnp.argmax(y[out0 : out0 + task.num_actions]).astype(jnp.int32)
         obs2, env2, reward, term, trunc, info = task.step_env(env, action, task.params)
+        row = task.trace(env2, info).astype(jnp.float32)
         keep = lambda a, b: jnp.where(done, b, a)  # noqa: E731
         env2 = jax.tree.map(keep, env2, env)
-        obs2 = keep(obs2, obs)
-        reward = jnp.where(done, 0.0, reward)
-        return (obs2, env2, done | term | trunc), (env2, action, reward, info, done)
+        return (keep(obs2, obs), env2, done | term | trunc), (
+            row, jnp.where(done, 0.0, reward), ~done)
 
     obs0, env0 = task.reset(jax.random.key(0), task.params)
-    _, (states, actions, rewards, infos, was_done) = jax.lax.scan(
-        body, (obs0, env0, jnp.bool_(False)), None, length=num_steps
+    _, (rows, rewards, live) = jax.lax.scan(
+        body, (obs0, env0, jnp.bool_(False)), None, length=task.params.max_steps
     )
-    return states, actions, rewards, infos, was_done
+    return rows, rewards, live

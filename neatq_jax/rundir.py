@@ -5,6 +5,7 @@ Layout of a run directory::
     config.toml      the resolved config (defaults filled, overrides applied)
     metrics.jsonl    one JSON object per line, appended with a single write each
     summary.json     final results, written atomically (temp file, then rename)
+    checkpoints/     orbax checkpoints of the trainer state (see neatq_jax.checkpoint)
     ...              experiment artefacts (tables, trajectories, networks)
 """
 
@@ -14,6 +15,7 @@ import csv
 import io
 import json
 import os
+import shutil
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +25,8 @@ import numpy as np
 from neatq_jax import config as C
 
 RUN_MARKERS = ("config.toml", "metrics.jsonl", "summary.json", "checkpoints")
+# Checkpoints skipped as corrupt on a resume are moved here, not deleted.
+SKIPPED_CHECKPOINTS = "checkpoints.skipped"
 
 
 class RunDirError(C.ConfigError):
@@ -67,6 +71,7 @@ class RunDir:
 
     def __init__(self, path: Path):
         self.path = Path(path).absolute()
+        self._metrics_lines: int | None = None  # counted lazily, then tracked
 
     @classmethod
     def create(cls, path: str | Path, *, force: bool = False) -> RunDir:
@@ -92,7 +97,20 @@ class RunDir:
         if force:
             (run.path / "metrics.jsonl").unlink(missing_ok=True)
             (run.path / "summary.json").unlink(missing_ok=True)
+            # Old checkpoints would otherwise be resumed into the new run.
+            for name in ("checkpoints", SKIPPED_CHECKPOINTS):
+                shutil.rmtree(run.path / name, ignore_errors=True)
         return run
+
+    @classmethod
+    def open(cls, path: str | Path) -> RunDir:
+        """Open an existing run dir to continue it (``--resume``)."""
+        path = Path(path).absolute()
+        if not (path / "config.toml").is_file():
+            raise RunDirError(f"--resume {path}: not a run directory (no config.toml)")
+        if not os.access(path, os.W_OK):
+            raise RunDirError(f"--resume {path}: not writable")
+        return cls(path)
 
     def file(self, name: str) -> Path:
         """Absolute path of a file inside the run dir."""
@@ -114,6 +132,7 @@ class RunDir:
                 self.file("metrics.jsonl"), os.O_WRONLY | os.O_APPEND | os.O_CREAT
             )
             try:
+                lines = self.metrics_position()[0]
                 os.write(fd, line)
                 os.fsync(fd)
             finally:
@@ -122,6 +141,43 @@ class RunDir:
             raise RunDirError(
                 f"cannot append to metrics.jsonl: {err.strerror}"
             ) from None
+        self._metrics_lines = lines + 1
+
+    def metrics_position(self) -> tuple[int, int]:
+        """(lines, bytes) of ``metrics.jsonl`` now; a checkpoint records them."""
+        path = self.file("metrics.jsonl")
+        try:
+            size = path.stat().st_size
+        except FileNotFoundError:
+            return 0, 0
+        if self._metrics_lines is None:
+            self._metrics_lines = path.read_bytes().count(b"\n")
+        return self._metrics_lines, size
+
+    def rewind_metrics(self, lines: int, nbytes: int) -> None:
+        """Cut ``metrics.jsonl`` back to its first ``lines`` lines, atomically.
+
+        Used on resume, so lines written after the restored checkpoint are
+        dropped (and then rewritten) instead of duplicated. ``nbytes`` is their
+        recorded length: a file that does not start with exactly that is refused.
+        """
+        path = self.file("metrics.jsonl")
+        data = path.read_bytes() if path.exists() else b""
+        head = data[:nbytes]
+        if (
+            len(head) != nbytes
+            or head.count(b"\n") != lines
+            or (nbytes and not head.endswith(b"\n"))
+        ):
+            found = data.count(b"\n")
+            raise RunDirError(
+                f"{path}: holds {found} lines, but the checkpoint "
+                f"recorded {lines} lines ({nbytes} bytes); it was changed outside "
+                "neatq"
+            )
+        if len(data) != nbytes:
+            write_atomic(path, head)
+        self._metrics_lines = lines
 
     def write_json(self, name: str, obj: Any) -> None:
         """Write ``obj`` as indented JSON, atomically."""

@@ -11,10 +11,19 @@ from neatq_jax.tasks import pendulum as task
 
 neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=8, n_max=10, c_max=24)
 qp = NQ.QParams(selection="interval_estimation", lanes=4, episodes_per_individual=3)
-tk = NQ.Task(task.reset, task.step_env,
-             task.make_params(variant="neatq", episode_seconds=2.0), 3)
+tk = NQ.Task(
+    task.reset,
+    task.step_env,
+    task.make_params(variant="neatq", episode_seconds=2.0),
+    3,
+    task.trace,
+)
 pop = G.init(jax.random.key(0), neat).population
 res = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4, 5))(
-    pop, jax.random.key(1), tk, neat, qp, NQ.lane_sharding(qp.num_lanes(8)))
-np.savez(sys.argv[1], devices=jax.device_count(),
-         **{k: np.asarray(v) for k, v in res._asdict().items()})
+    pop, jax.random.key(1), tk, neat, qp, NQ.lane_sharding(qp.num_lanes(8))
+)
+np.savez(
+    sys.argv[1],
+    devices=jax.device_count(),
+    **{k: np.asarray(v) for k, v in res._asdict().items()},
+)

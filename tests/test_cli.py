@@ -90,6 +90,18 @@ BAD_ARGS = [
     ("set deep path", ["train", str(SMOKE), "--set", "a.b.c=1"], "section.key"),
     ("negative seed", ["train", str(SMOKE), "--seed", "-1"], "--seed"),
     ("evaluate non-run", ["evaluate", "/tmp"], "not a run directory"),
+    ("no config", ["train"], "give a CONFIG file, or --resume RUN_DIR"),
+    ("resume non-run", ["train", "--resume", "/tmp"], "not a run directory"),
+    (
+        "resume missing dir",
+        ["train", "--resume", "/nonexistent/run"],
+        "not a run directory",
+    ),
+    (
+        "resume with out",
+        ["train", "--resume", "/tmp", "--out", "/tmp/x"],
+        "not used with --resume",
+    ),
 ]
 
 

@@ -38,8 +38,15 @@ def test_seed_rule_matches_hand_computation():
     mask = NQ._enabled_mask(genome)
     y_old = jnp.asarray([0.3, -0.6, 1.0, 0.7, 0.55, 0.4, 0.0, 0.0], jnp.float32)
     delta, lr, out = 0.05, 0.002, 3
-    new = NQ.seed_update(w[None], mask[None], y_old[None], jnp.array([out]),
-                         jnp.array([delta], jnp.float32), jnp.array([1]), lr)[0]
+    new = NQ.seed_update(
+        w[None],
+        mask[None],
+        y_old[None],
+        jnp.array([out]),
+        jnp.array([delta], jnp.float32),
+        jnp.array([1]),
+        lr,
+    )[0]
     # By hand, as the listing's loops do it.
     wn = np.asarray(w, np.float64)
     y = np.asarray(y_old, np.float64)
@@ -50,7 +57,7 @@ def test_seed_rule_matches_hand_computation():
     for _ in range(1 + 1):  # hidden nodes + 1
         d = np.array([sum(wp[i, j] * d[j] for j in range(8)) for i in range(8)])
     expected = wn.copy()
-    for (_, a, b, weight, enabled) in GENES:
+    for _, a, b, weight, enabled in GENES:
         i, j = {0: 0, 1: 1, 2: 2, 3: 3, 4: 4, 10: 5}[a], {3: 3, 4: 4, 10: 5}[b]
         if enabled:
             expected[i, j] = weight + lr * d[j] * y[j] * (1 - y[j]) * y[i]
@@ -60,15 +67,30 @@ def test_seed_rule_matches_hand_computation():
     back = G.write_back_weights(genome, new)
     weights = np.asarray(back.conn_weight)[:7]
     assert weights[6] == pytest.approx(1.5)
-    np.testing.assert_allclose(weights[:6], [expected[0, 5], expected[1, 5],
-                                             expected[5, 3], expected[5, 5],
-                                             expected[3, 5], expected[2, 4]], rtol=1e-5)
+    np.testing.assert_allclose(
+        weights[:6],
+        [
+            expected[0, 5],
+            expected[1, 5],
+            expected[5, 3],
+            expected[5, 5],
+            expected[3, 5],
+            expected[2, 4],
+        ],
+        rtol=1e-5,
+    )
 
 
 def test_autodiff_matches_finite_differences():
     with jax.enable_x64(True):
-        genes = [(0, 0, 10, 0.7, True), (1, 1, 10, -1.1, True), (2, 10, 3, 1.3, True),
-                 (3, 2, 3, -0.4, True), (4, 0, 4, 0.9, True), (5, 1, 3, 2.0, False)]
+        genes = [
+            (0, 0, 10, 0.7, True),
+            (1, 1, 10, -1.1, True),
+            (2, 10, 3, 1.3, True),
+            (3, 2, 3, -0.4, True),
+            (4, 0, 4, 0.9, True),
+            (5, 1, 3, 2.0, False),
+        ]
         genome = G.make_genome(SMALL, [10], genes)
         w = G.dense_weights(genome).astype(jnp.float64)
         mask = NQ._enabled_mask(genome)
@@ -81,9 +103,18 @@ def test_autodiff_matches_finite_differences():
             y = G.relax(w, genome.node_kind, obs, iters, 1e-12)[0]
             return 0.5 * (target - y[3]) ** 2
 
-        new = NQ.autodiff_update(w, mask, genome.node_kind, obs, iters,
-                                 jnp.int32(3), jnp.float64(target),
-                                 jnp.float64(alpha), qp, 1e-12)
+        new = NQ.autodiff_update(
+            w,
+            mask,
+            genome.node_kind,
+            obs,
+            iters,
+            jnp.int32(3),
+            jnp.float64(target),
+            jnp.float64(alpha),
+            qp,
+            1e-12,
+        )
         eps = 1e-6
         fd = np.zeros((8, 8))
         for i, j in zip(*np.nonzero(np.asarray(mask)), strict=True):
@@ -106,19 +137,25 @@ def test_epsilon_greedy_and_annealing():
     assert np.all(np.asarray(taken)[~explored] == 1)
     assert set(np.asarray(taken)[explored]) == {0, 1, 2}
     alpha = NQ.learning_rate_schedule(jnp.asarray([1, 50, 99, 100, 150]), NQ.QParams())
-    np.testing.assert_allclose(np.asarray(alpha), [0.891, 0.45, 0.009, 0.0, 0.0],
-                               rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        np.asarray(alpha), [0.891, 0.45, 0.009, 0.0, 0.0], rtol=1e-5, atol=1e-7
+    )
 
 
 def _pendulum_run(selection, lamarckian=True, lanes=0, episodes=3, seed=0, pop=8):
     neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=pop, n_max=10, c_max=24)
-    qp = NQ.QParams(selection=selection, lanes=lanes, episodes_per_individual=episodes,
-                    lamarckian=lamarckian)
+    qp = NQ.QParams(
+        selection=selection,
+        lanes=lanes,
+        episodes_per_individual=episodes,
+        lamarckian=lamarckian,
+    )
     env = task.make_params(variant="neatq", episode_seconds=2.0)
-    tk = NQ.Task(task.reset, task.step_env, env, 3)
+    tk = NQ.Task(task.reset, task.step_env, env, 3, task.trace)
     state = G.init(jax.random.key(seed), neat)
     res = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4))(
-        state.population, jax.random.key(seed + 1), tk, neat, qp)
+        state.population, jax.random.key(seed + 1), tk, neat, qp
+    )
     return state.population, res, neat
 
 
@@ -146,11 +183,13 @@ def test_lamarckian_writes_weights_back_and_darwinian_does_not():
     learned = np.asarray(res.weights)
     assert not np.allclose(learned, w0)  # TD learning changed the weights
     lam = NQ.inherit(pop, res, NQ.QParams(lamarckian=True))
-    np.testing.assert_allclose(np.asarray(jax.vmap(G.dense_weights)(lam)), learned,
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(jax.vmap(G.dense_weights)(lam)), learned, rtol=1e-6
+    )
     dar = NQ.inherit(pop, res, NQ.QParams(lamarckian=False))
-    np.testing.assert_array_equal(np.asarray(dar.conn_weight),
-                                  np.asarray(pop.conn_weight))
+    np.testing.assert_array_equal(
+        np.asarray(dar.conn_weight), np.asarray(pop.conn_weight)
+    )
 
 
 def test_two_devices_equal_one(tmp_path):
@@ -158,8 +197,13 @@ def test_two_devices_equal_one(tmp_path):
     for n in (1, 2):
         env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}"}
         path = tmp_path / f"dev{n}.npz"
-        subprocess.run([sys.executable, str(HELPER), str(path)], env=env, check=True,
-                       timeout=300, capture_output=True)
+        subprocess.run(
+            [sys.executable, str(HELPER), str(path)],
+            env=env,
+            check=True,
+            timeout=300,
+            capture_output=True,
+        )
         out[n] = np.load(path)
     assert int(out[1]["devices"]) == 1 and int(out[2]["devices"]) == 2
     for field in NQ.GenerationResult._fields:
@@ -169,8 +213,13 @@ def test_two_devices_equal_one(tmp_path):
 def test_no_retrace_across_generations():
     neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=8, n_max=10, c_max=24)
     qp = NQ.QParams(selection="uniform", episodes_per_individual=1)
-    tk = NQ.Task(task.reset, task.step_env,
-                 task.make_params(variant="neatq", episode_seconds=1.0), 3)
+    tk = NQ.Task(
+        task.reset,
+        task.step_env,
+        task.make_params(variant="neatq", episode_seconds=1.0),
+        3,
+        task.trace,
+    )
     traces = []
 
     def counted(pop, key):

@@ -6,7 +6,9 @@ An experiment module exposes:
 - ``validate(cfg)``: cross-field checks that raise ``ConfigError``;
 - ``train(cfg, run, progress) -> dict``: runs it into a
   :class:`~neatq_jax.rundir.RunDir` and returns the summary it wrote;
-- optionally ``evaluate(run) -> dict``: re-runs the evaluation of a finished run.
+- optionally ``evaluate(run) -> dict``: re-runs the evaluation of a finished run;
+- optionally ``RESUMABLE = True``: then ``train`` also takes ``resume=`` and
+  ``force=`` keywords and checkpoints its state (``neatq train --resume``).
 """
 
 from __future__ import annotations

@@ -8,9 +8,10 @@ generation; the solving episode's network goes to ``solution.json``.
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
-from neatq_jax.experiments.xor import genome_to_json
+from neatq_jax.experiments.xor import genome_from_json, genome_to_json
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
 
@@ -75,8 +76,13 @@ def q_params(cfg: C.Config) -> NQ.QParams:
     return NQ.QParams(**section, **cfg["quirks"])
 
 
-def _record(gen: int, res: NQ.GenerationResult, metrics: dict[str, Any],
-            seconds: float, total_s: float) -> dict[str, Any]:
+def _record(
+    gen: int,
+    res: NQ.GenerationResult,
+    metrics: dict[str, Any],
+    seconds: float,
+    total_s: float,
+) -> dict[str, Any]:
     """One ``metrics.jsonl`` line (generation counted from 1)."""
     env_steps = int(res.env_steps)
     record = {
@@ -89,13 +95,65 @@ def _record(gen: int, res: NQ.GenerationResult, metrics: dict[str, Any],
         "nan_episodes": int(res.nan_episodes),
         "solved": bool(res.solved),
     }
-    for key in ("species", "threshold", "mean_hidden_nodes", "mean_enabled_connections",
-                "skipped_add_node", "skipped_add_connection", "nonfinite_fitness"):
+    for key in (
+        "species",
+        "threshold",
+        "mean_hidden_nodes",
+        "mean_enabled_connections",
+        "skipped_add_node",
+        "skipped_add_connection",
+        "nonfinite_fitness",
+    ):
         if key in metrics:
             record[key] = metrics[key]
     record["env_steps_per_s"] = env_steps / max(seconds, 1e-9)
     record["wall_time_s"] = total_s
     return record
+
+
+class Scoring(NamedTuple):
+    """How an experiment reads an episode's ``task.trace`` rows ``[T, F]``."""
+
+    fields: tuple[str, ...]  # column names of a trace row
+    dt: float  # seconds per step
+    score: Callable[[np.ndarray], dict[str, Any]]  # thesis metrics of a trace
+
+
+def write_trace(run: RunDir, name: str, rows: np.ndarray, scoring: Scoring) -> None:
+    """Write trace rows ``[T, F]`` as CSV with a leading time column."""
+    t = scoring.dt * np.arange(1, rows.shape[0] + 1)
+    body = ((f"{t[i]:.6g}", *(f"{v:.6g}" for v in rows[i])) for i in range(t.size))
+    run.write_csv(name, ("t", *scoring.fields), body)
+
+
+def evaluate_greedy(genome: G.Genome, task: NQ.Task, neat: G.NeatParams,
+                    scoring: Scoring, run: RunDir) -> dict[str, Any]:
+    """Greedy rollout of a solution: metrics, and ``trajectory.csv`` in ``run``."""
+    rollout = jax.jit(NQ.greedy_rollout, static_argnums=(2, 3))
+    rows, rewards, live = jax.device_get(
+        rollout(G.dense_weights(genome), genome, task, neat))
+    rows = rows[live]
+    write_trace(run, "trajectory.csv", rows, scoring)
+    return {**scoring.score(rows), "return": float(np.sum(rewards)),
+            "env_steps": int(live.sum())}
+
+
+def evaluate_run(run: RunDir, make_task: Callable[[C.Config], NQ.Task],
+                 neat_of: Callable[[C.Config], G.NeatParams],
+                 scoring_of: Callable[[NQ.Task], Scoring]) -> dict[str, Any]:
+    """``neatq evaluate``: re-run the greedy rollout of a run's ``solution.json``."""
+    from neatq_jax.experiments import load
+
+    cfg, _ = load(run.file("config.toml"))
+    try:
+        data = json.loads(run.file("solution.json").read_text())
+    except OSError:
+        raise C.ConfigError(
+            f"{run.path}: no solution.json (the run did not solve)") from None
+    neat, task = neat_of(cfg), make_task(cfg)
+    genome = genome_from_json(data, neat)
+    return {"task": cfg["task"],
+            "greedy": evaluate_greedy(genome, task, neat, scoring_of(task), run)}
 
 
 def train_neatq(
@@ -104,10 +162,15 @@ def train_neatq(
     progress: Progress,
     task: NQ.Task,
     neat: G.NeatParams,
-    evaluate: Callable[[G.Genome, np.ndarray], dict[str, Any]],
+    scoring: Scoring,
     thesis: dict[str, Any],
 ) -> dict[str, Any]:
-    """Evolve with NEAT+Q until an episode succeeds or generations run out."""
+    """Evolve with NEAT+Q until an episode succeeds or generations run out.
+
+    The solving episode (the thesis reports this one) is scored from its trace
+    and written to ``solving_episode.csv``; the solution's deterministic greedy
+    rollout (no exploration, no learning) to ``trajectory.csv``.
+    """
     qp = q_params(cfg)
     generations = cfg["neatq"]["generations"]
     key = jax.random.key(cfg["seed"])
@@ -146,17 +209,29 @@ def train_neatq(
         if bool(res.solved):
             index = int(res.solved_individual)
             genome = G.take(state.population, index)
-            solution = (gen, jax.device_get(
-                G.write_back_weights(genome, res.solved_weights)))
+            solution = (
+                gen,
+                jax.device_get(G.write_back_weights(genome, res.solved_weights)),
+            )
+            rows = np.asarray(res.solved_trace)[: int(res.solved_length)]
+            write_trace(run, "solving_episode.csv", rows, scoring)
+            solving_episode = {
+                **scoring.score(rows),
+                "return": float(res.solved_return),
+                "env_steps": int(res.solved_length),
+            }
             metrics: dict[str, Any] = {}
         else:
             state, m = G.tell(state._replace(population=pop), res.fitness, None, neat)
             metrics = {k: v.item() for k, v in jax.device_get(m).items()}
         record = _record(gen, res, metrics, seconds, time.perf_counter() - start)
         run.append_metrics(record)
-        progress.update(gen, f"best {record['best_fitness']:7.3f}  "
-                        f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s"
-                        + ("  SOLVED" if solution else ""))
+        progress.update(
+            gen,
+            f"best {record['best_fitness']:7.3f}  "
+            f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s"
+            + ("  SOLVED" if solution else ""),
+        )
         if solution is not None:
             break
     wall_s = time.perf_counter() - start
@@ -175,13 +250,16 @@ def train_neatq(
         run.write_json("solution.json", genome_to_json(genome))
         summary["hidden_nodes"] = int(G.num_hidden(genome))
         summary["enabled_connections"] = int(G.num_enabled(genome))
-        summary["greedy"] = evaluate(genome, run)
-    summary.update({
-        "wall_time_s": wall_s,
-        "compile_time_s": compile_s,
-        "env_steps_per_s": totals["env_steps"] / max(wall_s - compile_s, 1e-9),
-        "thesis": thesis,
-        "wall_time_fields": ["wall_time_s", "compile_time_s", "env_steps_per_s"],
-    })
+        summary["solving_episode"] = solving_episode
+        summary["greedy"] = evaluate_greedy(genome, task, neat, scoring, run)
+    summary.update(
+        {
+            "wall_time_s": wall_s,
+            "compile_time_s": compile_s,
+            "env_steps_per_s": totals["env_steps"] / max(wall_s - compile_s, 1e-9),
+            "thesis": thesis,
+            "wall_time_fields": ["wall_time_s", "compile_time_s", "env_steps_per_s"],
+        }
+    )
     run.write_json("summary.json", summary)
     return summary

@@ -13,14 +13,19 @@ from __future__ import annotations
 
 from typing import Any
 
-import jax
 import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
 from neatq_jax.experiments import checkpoint_section, top_fields
-from neatq_jax.experiments.neatq_common import neatq_section, quirks_section, train_neatq
+from neatq_jax.experiments.neatq_common import (
+    Scoring,
+    evaluate_run,
+    neatq_section,
+    quirks_section,
+    train_neatq,
+)
 from neatq_jax.experiments.pendulum_qtable import pendulum_section
 from neatq_jax.experiments.pendulum_qtable import validate as validate_pendulum
 from neatq_jax.experiments.xor import neat_params, neat_section
@@ -38,8 +43,9 @@ THESIS = {
     "matlab_time_s": 2400.0,
 }
 N_INPUTS, N_OUTPUTS = 2, task.NUM_ACTIONS
-DEFAULTS = G.NeatParams(n_inputs=N_INPUTS, n_outputs=N_OUTPUTS, pop_size=1000,
-                        n_max=12, c_max=40)
+DEFAULTS = G.NeatParams(
+    n_inputs=N_INPUTS, n_outputs=N_OUTPUTS, pop_size=1000, n_max=12, c_max=40
+)
 
 SCHEMA = {
     C.TOP: top_fields("pendulum_neatq"),
@@ -60,32 +66,30 @@ def validate(cfg: C.Config) -> None:
 def make_task(cfg: C.Config) -> NQ.Task:
     """The NEAT+Q variant of the pendulum task."""
     env = task.make_params(phys.PendulumParams(**cfg["pendulum"]), variant="neatq")
-    return NQ.Task(task.reset, task.step_env, env, task.NUM_ACTIONS)
+    return NQ.Task(task.reset, task.step_env, env, task.NUM_ACTIONS, task.trace)
 
 
-def evaluate_genome(genome: G.Genome, tk: NQ.Task, neat: G.NeatParams
-                    ) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray]:
-    """Greedy rollout from rest; thesis metrics plus the trajectory arrays."""
-    rollout = jax.jit(NQ.greedy_rollout, static_argnums=(2, 3, 4))
-    states, _, rewards, infos, _ = jax.device_get(
-        rollout(G.dense_weights(genome), genome, tk, neat, tk.params.max_steps)
-    )
-    metrics = task.rollout_metrics(states.theta, infos["torque"], tk.params.dt,
-                                   tk.params.goal_seconds)
-    metrics["greedy_return"] = float(np.sum(rewards))
-    return metrics, states.theta, states.theta_dot, infos["torque"]
+def scoring(tk: NQ.Task) -> Scoring:
+    """Thesis metrics of a pendulum trace (θ, θ̇, torque per step)."""
+
+    def score(rows: np.ndarray) -> dict[str, Any]:
+        return task.rollout_metrics(rows[:, 0], rows[:, 2], tk.params.dt,
+                                    tk.params.goal_seconds)
+
+    return Scoring(task.TRACE_FIELDS, tk.params.dt, score)
+
+
+def neat_of(cfg: C.Config) -> G.NeatParams:
+    """The NEAT parameters of a resolved config."""
+    return neat_params(cfg["neat"], N_INPUTS, N_OUTPUTS)
 
 
 def train(cfg: C.Config, run: RunDir, progress: Progress) -> dict[str, Any]:
     """Run NEAT+Q on the pendulum; write the run directory; return the summary."""
     tk = make_task(cfg)
-    neat = neat_params(cfg["neat"], N_INPUTS, N_OUTPUTS)
+    return train_neatq(cfg, run, progress, tk, neat_of(cfg), scoring(tk), THESIS)
 
-    def evaluate(genome: G.Genome, run: RunDir) -> dict[str, Any]:
-        metrics, theta, theta_dot, torque = evaluate_genome(genome, tk, neat)
-        t = tk.params.dt * np.arange(1, theta.size + 1)
-        run.write_csv("trajectory.csv", ("t", "theta", "theta_dot", "torque"),
-                      zip(t.round(6), theta, theta_dot, torque, strict=True))
-        return metrics
 
-    return train_neatq(cfg, run, progress, tk, neat, evaluate, THESIS)
+def evaluate(run: RunDir) -> dict[str, Any]:
+    """Re-run the greedy rollout of a run's saved ``solution.json``."""
+    return evaluate_run(run, make_task, neat_of, scoring)

@@ -5,10 +5,16 @@ compiled chunks of ``chunk_episodes`` (one progress line and one ``metrics.jsonl
 line per chunk), then runs each learner's greedy rollout from rest and reports the
 thesis metrics. Artefacts: ``qtable.npy`` ``[R, 60, 61, 3]`` (axis order angle bin,
 velocity bin, action) and ``trajectory.csv`` (learner, t, θ, θ̇, torque).
+
+The trainer state (tables, key data, episode and env-step counters) is
+checkpointed after every ``checkpoint.every`` chunks; ``neatq train --resume``
+continues from the latest one and ends bit-identical to an uninterrupted run
+except :data:`WALL_TIME_FIELDS`.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import Any
 
@@ -18,6 +24,7 @@ import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import qtable as Q
+from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted
 from neatq_jax.experiments import checkpoint_section, top_fields
 from neatq_jax.physics import pendulum as phys
 from neatq_jax.progress import Progress
@@ -99,16 +106,29 @@ def q_params(cfg: C.Config) -> Q.QParams:
     )
 
 
-def evaluate_tables(
-    tables: np.ndarray, keys: np.ndarray, env: task.EnvParams, qp: Q.QParams
-) -> tuple[list[dict[str, Any]], Q.Rollout]:
-    """Greedy rollout of each learner in ``tables`` [R, TABLE_SIZE]; metrics each."""
+# Module-level jits with the (hashable) params static: repeated runs in one
+# process (tests, notebooks, resumes) reuse the compiled programs.
+_train_chunk = jax.jit(Q.train_chunk, static_argnums=(2, 3, 4))
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _greedy_rollouts(
+    tables: jax.Array, keys: jax.Array, env: task.EnvParams, qp: Q.QParams
+) -> Q.Rollout:
+    """Greedy rollouts of all learners ``tables`` [R, TABLE_SIZE]; each [R, T]."""
 
     def one(table, key_data):
         key = jax.random.fold_in(jax.random.wrap_key_data(key_data), 0)
         return Q.greedy_rollout(table, key, env, qp)
 
-    rollouts = jax.jit(jax.vmap(one))(jnp.asarray(tables), jnp.asarray(keys))
+    return jax.vmap(one)(tables, keys)
+
+
+def evaluate_tables(
+    tables: np.ndarray, keys: np.ndarray, env: task.EnvParams, qp: Q.QParams
+) -> tuple[list[dict[str, Any]], Q.Rollout]:
+    """Greedy rollout of each learner in ``tables`` [R, TABLE_SIZE]; metrics each."""
+    rollouts = _greedy_rollouts(jnp.asarray(tables), jnp.asarray(keys), env, qp)
     rollouts = jax.tree.map(np.asarray, rollouts)
     metrics = []
     for r in range(tables.shape[0]):
@@ -156,57 +176,137 @@ def _write_trajectory(run: RunDir, rollouts: Q.Rollout, dt: float) -> None:
     )
 
 
-def train(cfg: C.Config, run: RunDir, progress: Progress) -> dict[str, Any]:
-    """Train, evaluate and write the run directory; return the summary."""
+RESUMABLE = True  # train() takes resume=/force= (``neatq train --resume``)
+
+# Fields of summary.json and of each metrics.jsonl line that measure time; all
+# others are bit-identical between a resumed and an uninterrupted run.
+WALL_TIME_FIELDS = ("wall_time_s", "compile_time_s", "env_steps_per_s")
+
+
+def initial_state(cfg: C.Config) -> dict[str, Any]:
+    """The trainer state before episode 1: the checkpointed pytree.
+
+    ``tables`` [R, TABLE_SIZE] f32, ``keys`` [R, 2] uint32 (key data),
+    ``episodes`` and ``env_steps`` int64 [] (numpy, so no int32 overflow).
+    """
+    learners = Q.init_learners(
+        jax.random.key(cfg["seed"]), cfg["qlearning"]["num_learners"]
+    )
+    return {
+        "tables": learners.tables,
+        "keys": learners.keys,
+        "episodes": np.zeros((), np.int64),
+        "env_steps": np.zeros((), np.int64),
+    }
+
+
+def train(
+    cfg: C.Config,
+    run: RunDir,
+    progress: Progress,
+    *,
+    resume: bool = False,
+    force: bool = False,
+) -> dict[str, Any]:
+    """Train, evaluate and write the run directory; return the summary.
+
+    Checkpoints go to ``run/checkpoints`` after every ``checkpoint.every``
+    chunks (step = chunks done; step 0 is the initial state) and after the last.
+    With ``resume`` the latest good checkpoint is restored and training goes on
+    from there; chunking is deterministic in (state, first episode), so the
+    result equals an uninterrupted run's except :data:`WALL_TIME_FIELDS`.
+    ``force`` accepts a config that differs from the checkpoint's.
+    """
     env, qp = env_params(cfg), q_params(cfg)
     q = cfg["qlearning"]
     total, num_learners = q["episodes"], q["num_learners"]
     chunk = min(q["chunk_episodes"], total)
-    learners = Q.init_learners(jax.random.key(cfg["seed"]), num_learners)
-    step_fns: dict[int, Any] = {}
-
-    def chunk_fn(n: int):
-        if n not in step_fns:  # at most two shapes: the chunk and the remainder
-            step_fns[n] = jax.jit(lambda ls, e: Q.train_chunk(ls, e, n, env, qp))
-        return step_fns[n]
-
+    state = initial_state(cfg)
+    compiled: dict[int, Any] = {}
     start = time.perf_counter()
+    prior_wall = prior_compile = 0.0  # spent by earlier sessions of this run
     compile_s = 0.0
-    done = 0
-    env_steps = 0
-    progress.start(total, "episodes")
-    while done < total:
-        n = min(chunk, total - done)
-        t0 = time.perf_counter()
-        fn = chunk_fn(n)
-        if done == 0 or n != chunk:
-            lowered = fn.lower(learners, jnp.int32(done + 1)).compile()
-            compile_s += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            learners, stats = lowered(learners, jnp.int32(done + 1))
+
+    def wall() -> float:
+        """Wall time of the whole run so far, earlier sessions included."""
+        return prior_wall + time.perf_counter() - start
+
+    def extra() -> dict[str, Any]:
+        """Experiment metadata stored with each checkpoint."""
+        return {"compile_time_s": prior_compile + compile_s}
+
+    with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
+        if resume:
+            restored = ckpt.resume(state, force=force)
+            step, state = restored.step, restored.state
+            prior_wall = restored.metadata["wall_time_s"]
+            prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
+            progress.message(
+                f"neatq: resuming from checkpoint {step} "
+                f"({int(state['episodes'])}/{total} episodes)"
+            )
         else:
-            learners, stats = fn(learners, jnp.int32(done + 1))
-        stats = jax.tree.map(np.asarray, stats)  # blocks until the chunk is done
-        chunk_s = time.perf_counter() - t0
-        done += n
-        steps = int(stats.length.sum())
-        env_steps += steps
-        record = {
-            "episodes": done,
-            "mean_return": float(stats.episode_return.mean()),
-            "mean_length": float(stats.length.mean()),
-            "terminated_fraction": float(stats.terminated.mean()),
-            "env_steps": env_steps,
-            "env_steps_per_s": steps / chunk_s,
-            "wall_time_s": time.perf_counter() - start,
-        }
-        run.append_metrics(record)
-        progress.update(
-            done,
-            f"return {record['mean_return']:8.2f}  "
-            f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s",
-        )
-    train_s = time.perf_counter() - start
+            step = 0
+            ckpt.save(0, state, wall_time_s=0.0, extra=extra(), force=True)
+        learners = Q.Learners(state["tables"], state["keys"])
+        done, env_steps = int(state["episodes"]), int(state["env_steps"])
+
+        def snapshot() -> dict[str, Any]:
+            """The trainer state now, as :func:`initial_state` lays it out."""
+            return {
+                "tables": learners.tables,
+                "keys": learners.keys,
+                "episodes": np.asarray(done, np.int64),
+                "env_steps": np.asarray(env_steps, np.int64),
+            }
+
+        def stop_here() -> Interrupted:
+            """Save the last complete chunk and build the stop to raise."""
+            ckpt.save(step, snapshot(), wall_time_s=wall(), extra=extra(), force=True)
+            return Interrupted(
+                stop.signum, run.path, f"after {done}/{total} episodes (chunk {step})"
+            )
+
+        progress.start(total, "episodes")
+        while done < total:
+            if stop.requested:  # arrived before the first chunk
+                raise stop_here()
+            n = min(chunk, total - done)
+            t0 = time.perf_counter()
+            if n not in compiled:  # at most two shapes: the chunk and the remainder
+                compiled[n] = _train_chunk.lower(
+                    learners, jnp.int32(done + 1), n, env, qp
+                ).compile()
+                compile_s += time.perf_counter() - t0
+                t0 = time.perf_counter()
+            learners, stats = compiled[n](learners, jnp.int32(done + 1))
+            stats = jax.tree.map(np.asarray, stats)  # blocks until the chunk is done
+            chunk_s = time.perf_counter() - t0
+            done += n
+            step += 1
+            steps = int(stats.length.sum())
+            env_steps += steps
+            record = {
+                "episodes": done,
+                "mean_return": float(stats.episode_return.mean()),
+                "mean_length": float(stats.length.mean()),
+                "terminated_fraction": float(stats.terminated.mean()),
+                "env_steps": env_steps,
+                "env_steps_per_s": steps / chunk_s,
+                "wall_time_s": wall(),
+            }
+            run.append_metrics(record)  # before the save: it records the length
+            if stop.requested:
+                raise stop_here()
+            ckpt.save(step, snapshot(), wall_time_s=wall(), extra=extra())
+            progress.update(
+                done,
+                f"return {record['mean_return']:8.2f}  "
+                f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s",
+            )
+        ckpt.save(step, snapshot(), wall_time_s=wall(), extra=extra(), force=True)
+    train_s = wall()
+    compile_s += prior_compile
     progress.finish()
 
     tables = np.asarray(learners.tables)
@@ -230,7 +330,8 @@ def train(cfg: C.Config, run: RunDir, progress: Progress) -> dict[str, Any]:
         "compile_time_s": compile_s,
         "env_steps_per_s": env_steps / max(train_s - compile_s, 1e-9),
         "thesis": THESIS,
-        "wall_time_fields": ["wall_time_s", "compile_time_s", "env_steps_per_s"],
+        # Apply to summary.json and to every metrics.jsonl line.
+        "wall_time_fields": list(WALL_TIME_FIELDS),
     }
     run.write_json("summary.json", summary)
     return summary

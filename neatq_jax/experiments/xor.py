@@ -57,7 +57,7 @@ def neat_params(section: dict[str, Any], n_inputs: int, n_outputs: int) -> G.Nea
         raise C.ConfigError(f"neat: {err}") from None
 
 
-XOR_DEFAULTS = G.NeatParams(n_inputs=2, n_outputs=1, pop_size=150, n_max=16, c_max=48)
+XOR_DEFAULTS = G.NeatParams(n_inputs=2, n_outputs=1, pop_size=150, n_max=24, c_max=64)
 
 SCHEMA = {
     C.TOP: top_fields("xor"),
@@ -147,16 +147,22 @@ def _generation_record(gen: int, metrics: dict[str, Any], n_solved: int) -> dict
 
 
 def train(cfg: C.Config, run: RunDir, progress: Progress) -> dict[str, Any]:
-    """Evolve until solved or out of generations; write the run directory."""
+    """Evolve until solved or out of generations; write the run directory.
+
+    ``wall_time_s`` is the evolution after compilation (``compile_time_s``).
+    """
     p = params(cfg)
     generations = cfg["xor"]["generations"]
     fitness_fn = jax.jit(lambda pop: xor_fitness(pop, p))
     start = time.perf_counter()
     state = G.init(jax.random.key(cfg["seed"]), p)
-    jax.block_until_ready(state)
+    # Compile once up front (tell is pure, the result is discarded) so that
+    # wall_time_s measures evolution only.
+    jax.block_until_ready(G.tell(state, fitness_fn(G.ask(state))[0], None, p))
     compile_s = time.perf_counter() - start
-    solution = None
-    best = (-1.0, None)
+    start = time.perf_counter()
+    solution = None  # (fitness, genome) of the solving network
+    best = (-1.0, G.take(G.ask(state), 0))  # best network seen, if none solves
     progress.start(generations, "generations")
     gen = 0
     for gen in range(1, generations + 1):
@@ -179,12 +185,12 @@ def train(cfg: C.Config, run: RunDir, progress: Progress) -> dict[str, Any]:
         )
         if solved.any():
             f = np.where(solved, np.asarray(fitness), -np.inf)
-            solution = G.take(pop, int(np.argmax(f)))
+            solution = (float(f.max()), G.take(pop, int(np.argmax(f))))
             break
     wall_s = time.perf_counter() - start
     progress.finish()
-    genome = solution if solution is not None else best[1]
-    fitness, solved = jax.device_get(fitness_fn(G.stack([genome])))
+    fitness, genome = solution if solution is not None else best
+    outputs = np.asarray(jax.jit(xor_outputs, static_argnums=1)(G.stack([genome]), p))
     summary = {
         "task": "xor",
         "solved": solution is not None,
@@ -194,11 +200,11 @@ def train(cfg: C.Config, run: RunDir, progress: Progress) -> dict[str, Any]:
         "evaluations": gen * p.pop_size,
         "hidden_nodes": int(G.num_hidden(genome)),
         "enabled_connections": int(G.num_enabled(genome)),
-        "fitness": float(fitness[0]),
-        "outputs": [float(o) for o in np.asarray(xor_outputs(G.stack([genome]), p))[0]],
+        "fitness": fitness,
+        "outputs": [float(o) for o in outputs[0]],
         "wall_time_s": wall_s,
-        "init_time_s": compile_s,
-        "wall_time_fields": ["wall_time_s", "init_time_s"],
+        "compile_time_s": compile_s,
+        "wall_time_fields": ["wall_time_s", "compile_time_s"],
     }
     run.write_json("solution.json", genome_to_json(genome))
     run.write_json("summary.json", summary)

@@ -19,6 +19,16 @@ all shapes are fixed by `params`, so nothing recompiles between generations.
 
 `tell` sanitises the fitness first: NaN, ±inf and negative values become 0 and are
 counted in the metrics, so they never reach the species records.
+
+Metrics returned by `tell` (jax scalars), about the evaluated generation:
+`generation` (0 = initial population), `best_fitness`, `best_index`,
+`mean_fitness`, `species`, `mean_hidden_nodes`, `mean_enabled_connections`,
+`best_hidden_nodes`, `best_enabled_connections`, `stagnant_species`, `refocus`,
+`nonfinite_fitness`, `negative_fitness`; and about the reproduction step:
+`threshold` (after the update), `species_next`, `species_founded`,
+`species_overflow` (genomes forced into the closest species: no free slot),
+`added_nodes`, `added_connections`, `skipped_add_node`, `skipped_add_connection`
+(wanted but the genome had no free slot), `next_innovation`, `next_node_id`.
 """
 
 from __future__ import annotations
@@ -96,10 +106,15 @@ def _assign_species(
 
 @partial(jax.jit, static_argnums=1)
 def init(key: jax.Array, params: NeatParams) -> NeatState:
-    """Initial state: fully connected population `[P]`, speciated at `threshold`."""
+    """Initial state: fully connected population `[P]`, speciated at `threshold`.
+
+    `key` is a typed PRNG key or raw uint32 key data (threefry).
+    """
     key = jnp.asarray(jax.random.key_data(key) if _is_typed(key) else key, jnp.uint32)
     k_state, k_pop = jax.random.split(jax.random.wrap_key_data(key))
-    pop = init_population(k_pop, params)
+    # The barrier stops XLA from constant-folding the speciation of the (mostly
+    # constant) initial genomes at compile time, which takes seconds.
+    pop = jax.lax.optimization_barrier(init_population(k_pop, params))
     threshold = jnp.float32(params.threshold)
     species, species_of, _, _ = _assign_species(
         empty_species(params),
@@ -213,11 +228,9 @@ def tell(
 ) -> tuple[NeatState, dict[str, jax.Array]]:
     """Reproduce the population given its fitness `[P]`; returns (state, metrics).
 
-    `key` None draws from (and advances) the key stored in the state, which makes a
-    run a pure function of the initial seed. Metrics describe the evaluated
-    population (fitness, species count, mean hidden nodes / enabled connections,
-    best genome index) and the reproduction step (new threshold, skipped structural
-    mutations on full genomes, founded species, ...), all jax scalars.
+    `key` (typed key or raw uint32 key data) drives this step; None draws from and
+    advances the key stored in the state, which makes a run a pure function of the
+    initial seed. See the module docstring for the metrics.
     """
     if key is None:
         stored, key = jax.random.split(jax.random.wrap_key_data(state.key))

@@ -51,7 +51,10 @@ def distance(a: GeneSet, b: GeneSet, c1: float, c2: float, c3: float) -> jax.Arr
     return _delta(excess, disjoint, w_bar, jnp.maximum(n_a, n_b), c1, c2, c3)
 
 
-def _delta(excess, disjoint, w_bar, n_genes, c1, c2, c3) -> jax.Array:
+def _delta(
+    excess: jax.Array, disjoint: jax.Array, w_bar: jax.Array, n_genes: jax.Array,
+    c1: float, c2: float, c3: float,
+) -> jax.Array:  # fmt: skip
     """c1·E/N + c2·D/N + c3·W̄ with N = max(n_genes, 1)."""
     n = jnp.maximum(n_genes, 1).astype(w_bar.dtype)
     return (

@@ -209,3 +209,11 @@ def rollout_metrics(
         "settling_time_s": settling,
         "first_reach_5pct_s": float(t[first[0]]) if first.size else None,
     }
+
+
+TRACE_FIELDS = ("theta", "theta_dot", "torque")
+
+
+def trace(state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
+    """One trajectory row ``[3]`` after a step: θ, θ̇ and the applied torque."""
+    return jnp.stack([state.theta, state.theta_dot, info["torque"]], axis=-1)

@@ -308,3 +308,18 @@ def gait_metrics(
         "duration_s": strike.size * dt,
         "success": bool(strike.size >= params.max_steps),
     }
+
+
+TRACE_FIELDS = (
+    "theta1", "theta2", "theta3", "dtheta1", "dtheta2", "dtheta3", "T3", "T2",
+    "u_torso", "u_swing", "strike", "stance_x", "hip_x",
+)  # fmt: skip
+
+
+def trace(state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
+    """One trajectory row ``[13]`` after a step: the 8 state variables, the two
+    activations, the heel-strike flag and the stance-foot and hip x positions."""
+    dtype = state.physics.dtype
+    extra = jnp.stack([info["strike"].astype(dtype), info["stance_x"].astype(dtype),
+                       info["hip_x"].astype(dtype)])
+    return jnp.concatenate([state.physics, info["activation"].astype(dtype), extra])

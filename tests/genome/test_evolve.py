@@ -17,6 +17,7 @@ from neatq_jax.genome import (
 )
 from neatq_jax.genome.evolve import _tell
 
+# Same values as configs/smoke_xor.toml: the CLI test reuses the compiled tell.
 SMALL = NeatParams(n_inputs=2, n_outputs=1, pop_size=40, n_max=8, c_max=16, s_max=8)
 # Structural mutations always; no crossover so every child is its parent + mutations.
 GROW = SMALL.replace(p_add_node=1.0, p_add_conn=1.0, p_crossover=0.0)
@@ -124,10 +125,12 @@ def test_evolve_callback_and_xor_solves():
     seen = []
 
     def fitness_fn(pop):
+        """XOR fitness plus a `solved` flag merged into the metrics."""
         fitness, solved = xor_fitness(pop, XOR)
         return fitness, {"solved": jnp.any(solved)}
 
     def callback(metrics):
+        """Record the generation; stop once solved."""
         seen.append(metrics["generation"])
         return metrics["solved"]
 

@@ -7,7 +7,8 @@ import numpy as np
 from neatq_jax.genome import NeatParams, init, tell
 from neatq_jax.genome import reproduction as rep
 
-PARAMS = NeatParams(n_inputs=2, n_outputs=1, pop_size=60, n_max=10, c_max=24, s_max=8)
+# Same values as configs/smoke_xor.toml and test_evolve.SMALL: one compile of tell.
+PARAMS = NeatParams(n_inputs=2, n_outputs=1, pop_size=40, n_max=8, c_max=16, s_max=8)
 
 
 @jax.jit

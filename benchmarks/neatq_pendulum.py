@@ -1,0 +1,84 @@
+"""NEAT+Q pendulum throughput on the thesis workload (pop 1000 × ~100 episodes of 20 s).
+
+    python benchmarks/neatq_pendulum.py                  # one full generation per mode
+    python benchmarks/neatq_pendulum.py --episodes 10    # a tenth of the workload
+
+One generation of the thesis run is 100,000 episodes; MATLAB took about 40 min for
+it. Each selection mode is timed after compilation; lane utilisation is useful
+environment steps / (loop steps × lanes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import print_machine  # noqa: E402
+
+from neatq_jax import genome as G  # noqa: E402
+from neatq_jax import neatq as NQ  # noqa: E402
+from neatq_jax.tasks import pendulum as task  # noqa: E402
+
+THESIS_MATLAB_S = 40 * 60.0
+
+
+def time_generation(neat: G.NeatParams, qp: NQ.QParams, tk: NQ.Task) -> dict:
+    """Compile and time one generation of NEAT+Q on a fresh population."""
+    pop = G.init(jax.random.key(0), neat).population
+    fn = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4))
+    t0 = time.perf_counter()
+    compiled = fn.lower(pop, jax.random.key(1), tk, neat, qp).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(compiled(pop, jax.random.key(2)))
+    run_s = time.perf_counter() - t0
+    return {
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "env_steps": int(res.env_steps),
+        "episodes": int(res.episodes_done),
+        "utilisation": int(res.env_steps) / int(res.lane_steps),
+    }
+
+
+def main() -> None:
+    """Print one row per selection mode."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pop", type=int, default=1000)
+    parser.add_argument("--episodes", type=int, default=100,
+                        help="episodes per individual (thesis: about 100)")
+    parser.add_argument("--lanes", type=int, nargs="+", default=[250, 1000],
+                        help="IE lane counts to time")
+    args = parser.parse_args()
+    print_machine()
+    neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=args.pop, n_max=12,
+                        c_max=40)
+    tk = NQ.Task(task.reset, task.step_env, task.make_params(variant="neatq"),
+                 task.NUM_ACTIONS, task.trace)
+    modes = [("uniform", 0)] + [("interval_estimation", n) for n in args.lanes]
+    scale = 100 / args.episodes
+    print(f"pop {args.pop} x {args.episodes} episodes of 20 s "
+          f"({args.pop * args.episodes:,} episodes); thesis MATLAB ~40 min for 100k")
+    print(f"{'selection':>20} {'lanes':>6} {'compile s':>9} {'run s':>7} "
+          f"{'M steps/s':>9} {'episodes/s':>10} {'util':>5} {'vs 40 min':>9}")
+    for selection, lanes in modes:
+        qp = NQ.QParams(selection=selection, lanes=lanes,
+                        episodes_per_individual=args.episodes)
+        r = time_generation(neat, qp, tk)
+        full = r["run_s"] * scale
+        print(f"{selection:>20} {qp.num_lanes(args.pop):>6} {r['compile_s']:>9.1f} "
+              f"{r['run_s']:>7.2f} {r['env_steps'] / r['run_s'] / 1e6:>9.2f} "
+              f"{r['episodes'] / r['run_s']:>10.0f} {r['utilisation']:>5.3f} "
+              f"{THESIS_MATLAB_S / full:>8.0f}x")
+    if scale != 1:
+        print(f"(the 'vs 40 min' column extrapolates run s x {scale:g} to 100 "
+              "episodes per individual)")
+
+
+if __name__ == "__main__":
+    main()
