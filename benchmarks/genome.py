@@ -46,15 +46,20 @@ def machine_info() -> str:
     )
 
 
-def median_time(fn: Callable[[], object], repeats: int) -> float:
-    """Median wall time of `fn()` (blocked until ready) after one warm-up call."""
+def timings(fn: Callable[[], object], repeats: int) -> list[float]:
+    """Wall times of `fn()` (blocked until ready) after one warm-up call."""
     jax.block_until_ready(fn())
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
         jax.block_until_ready(fn())
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return times
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    """Median of `timings`."""
+    return statistics.median(timings(fn, repeats))
 
 
 def grown_state(params: G.NeatParams, generations: int = 10) -> G.NeatState:
@@ -106,20 +111,18 @@ def bench_forward(repeats: int) -> None:
 
 def bench_tell(sizes: list[int], repeats: int) -> None:
     """Reproduction (`tell`) time per generation."""
-    print("\n[reproduction] tell() per generation, walker sizes, post-compile median")
+    print("\n[reproduction] tell() per generation, walker sizes, post-compile")
     per = {}
     for n in sizes:
         p = WALKER.replace(pop_size=n)
         state = grown_state(p, generations=6)
         fitness = jax.random.uniform(jax.random.key(5), (n,))
         k = jax.random.key_data(jax.random.key(6))
-        t = median_time(
-            lambda p=p, s=state, f=fitness, k=k: G.tell(s, f, k, p), repeats
-        )
-        per[n] = t
+        ts = timings(lambda p=p, s=state, f=fitness, k=k: G.tell(s, f, k, p), repeats)
+        t = per[n] = statistics.median(ts)
         hidden = float(np.mean(np.asarray(G.num_hidden(state.population))))
-        print(f"  P={n:6d}: {t * 1e3:8.2f} ms  ({t / n * 1e6:6.2f} µs per genome, "
-              f"mean hidden {hidden:.2f})")  # fmt: skip
+        print(f"  P={n:6d}: median {t * 1e3:8.2f} ms, best {min(ts) * 1e3:8.2f} ms "
+              f"({t / n * 1e6:6.2f} µs/genome, mean hidden {hidden:.2f})")  # fmt: skip
     if len(per) > 1:
         lo, hi = min(per), max(per)
         ratio = per[hi] / per[lo]

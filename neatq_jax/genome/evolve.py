@@ -87,7 +87,7 @@ def _assign_species(
 
     Returns (species, species_of [P], founded count, overflow count).
     """
-    res = speciate(_genes(pop), species.refs, alive, threshold, params)
+    res = speciate(_genes(pop), species.refs, alive, species.ident, threshold, params)
     count = jax.ops.segment_sum(
         jnp.ones_like(res.species_of), res.species_of, params.s_max
     )

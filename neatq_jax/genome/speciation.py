@@ -2,10 +2,11 @@
 
 Species live in S = s_max slots. Each live slot has a reference gene set (innovation,
 weight, used `[S, C]`), a random member of that species in the previous generation.
-A genome joins the first live species (in slot order) whose reference is within the
-threshold; otherwise it founds a new species in the first free slot and becomes its
-reference, exactly like the listing's sequential loop. If all slots are taken, the
-genome joins the closest species and is counted as an overflow.
+A genome joins the oldest live species (lowest global id) whose reference is within
+the threshold; otherwise it founds a new species in the first free slot and becomes
+its reference, and later genomes are tested against it too: exactly the listing's
+sequential loop, where species are numbered in order of creation. If all slots are
+taken, the genome joins the closest species and is counted as an overflow.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from jax import lax
 from neatq_jax.genome.layout import INNOV_UNUSED
 from neatq_jax.genome.operators import align
 from neatq_jax.genome.params import NeatParams
+
+FOUNDER_BATCH = 8  # would-be founders whose distances are computed together
 
 
 class GeneSet(NamedTuple):
@@ -141,16 +144,25 @@ def speciate(
     genes: GeneSet,
     refs: GeneSet,
     alive: jax.Array,
+    age_order: jax.Array,
     threshold: jax.Array,
     params: NeatParams,
 ) -> Speciation:
-    """Assign genomes `[P, C]` to species slots; found new species as needed."""
+    """Assign genomes `[P, C]` to species slots; found new species as needed.
+
+    `age_order [S]` ranks the live species by age (e.g. their global ids; lower is
+    older); founders are newer than all of them, in order of foundation.
+    """
     prefix = params.n_initial_connections
     d = distance_matrix(genes, refs, params, prefix)
     hit = alive[None, :] & (d < threshold)
     assigned = jnp.any(hit, axis=1)
-    species_of = jnp.argmax(hit, axis=1).astype(jnp.int32)  # first matching slot
+    big = jnp.iinfo(jnp.int32).max
+    oldest = jnp.argmin(jnp.where(hit, age_order[None, :], big), axis=1)
+    species_of = oldest.astype(jnp.int32)
     p = species_of.shape[0]
+
+    batch = min(FOUNDER_BATCH, params.s_max)
 
     def cond(carry: tuple) -> jax.Array:
         """Some genome is unassigned and a slot is free."""
@@ -158,23 +170,40 @@ def speciate(
         return jnp.any(~assigned) & jnp.any(~alive)
 
     def body(carry: tuple) -> tuple:
-        """Found a species with the first unassigned genome; absorb its matches."""
-        species_of, assigned, refs, alive, d = carry
-        founder = jnp.argmax(~assigned)
-        slot = jnp.argmax(~alive).astype(jnp.int32)
-        ref = jax.tree.map(lambda x: x[founder], genes)
-        refs = jax.tree.map(lambda r, x: r.at[slot].set(x), refs, ref)
-        d_new = distance_matrix(
-            genes, jax.tree.map(lambda x: x[None], ref), params, prefix
-        )[:, 0]
-        joins = ~assigned & ((d_new < threshold) | (jnp.arange(p) == founder))
-        return (
-            jnp.where(joins, slot, species_of),
-            assigned | joins,
-            refs,
-            alive.at[slot].set(True),
-            d.at[:, slot].set(d_new),
-        )
+        """Resolve the next `batch` unassigned genomes as would-be founders.
+
+        Their distances to everyone come from one batched call; then, in index
+        order, each candidate still unassigned founds a species in the first free
+        slot and absorbs the unassigned genomes within the threshold — the same
+        outcome as founding one at a time.
+        """
+        unassigned = ~carry[1]
+        cand = jnp.nonzero(unassigned, size=batch, fill_value=0)[0]
+        n_cand = jnp.minimum(jnp.sum(unassigned, dtype=jnp.int32), batch)
+        cand_genes = jax.tree.map(lambda x: x[cand], genes)
+        d_cand = distance_matrix(genes, cand_genes, params, prefix)  # [P, batch]
+
+        def found(k: jax.Array, carry: tuple) -> tuple:
+            """Candidate k founds a species if still unassigned and a slot is free."""
+            species_of, assigned, refs, alive, d = carry
+            i = cand[k]
+            ok = (k < n_cand) & ~assigned[i] & jnp.any(~alive)
+            slot = jnp.argmax(~alive).astype(jnp.int32)
+            joins = ok & ~assigned & ((d_cand[:, k] < threshold) | (jnp.arange(p) == i))
+            refs = jax.tree.map(
+                lambda r, x: r.at[slot].set(jnp.where(ok, x[k], r[slot])),
+                refs,
+                cand_genes,
+            )
+            return (
+                jnp.where(joins, slot, species_of),
+                assigned | joins,
+                refs,
+                alive.at[slot].set(alive[slot] | ok),
+                d.at[:, slot].set(jnp.where(ok, d_cand[:, k], d[:, slot])),
+            )
+
+        return lax.fori_loop(0, batch, found, carry)
 
     species_of, assigned, refs, alive_out, d = lax.while_loop(
         cond, body, (species_of, assigned, refs, alive, d)

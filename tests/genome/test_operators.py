@@ -21,7 +21,7 @@ from neatq_jax.genome.innovation import (
     init_record,
     unique_rank,
 )
-from neatq_jax.genome.speciation import distance_matrix
+from neatq_jax.genome.speciation import distance_matrix, speciate
 
 PARAMS = NeatParams(n_inputs=2, n_outputs=1, pop_size=4, n_max=8, c_max=12)
 OUT, H1, H2 = 3, 4, 5  # output node id, two hidden node ids
@@ -227,3 +227,77 @@ def test_unique_rank_ignores_invalid():
     assert int(n) == 2
     r = np.asarray(rank)
     assert r[0] == r[1] == 0 and r[3] == 1
+
+
+def _random_gene_sets(rng, count, params):
+    """Stacked genomes that keep the initial genes and add random later ones."""
+    k0 = params.n_initial_connections
+    genomes = []
+    for _ in range(count):
+        extra = rng.choice(
+            np.arange(k0, k0 + 14), size=rng.integers(0, 8), replace=False
+        )
+        innovs = list(range(k0)) + sorted(int(i) for i in extra)
+        genes_ = [(i, 0, OUT, float(rng.normal() * 2), True) for i in innovs]
+        genomes.append(make_genome(params, [], genes_))
+    return genes(stack(genomes))
+
+
+def _sequential_speciation(d_ref, d_pop, alive, ident, threshold):
+    """The listing's loop: oldest matching species first, founders appended."""
+    species = sorted((int(ident[s]), s) for s in np.flatnonzero(alive))
+    order = [("ref", s) for _, s in species]
+    free = [s for s in range(len(alive)) if not alive[s]]
+    out, founded, overflow = [], [], 0
+    for i in range(d_pop.shape[0]):
+
+        def dist(entry, i=i):
+            """Distance of genome i to a species reference."""
+            kind, j = entry
+            return d_ref[i, j] if kind == "ref" else d_pop[i, j]
+
+        match = next((e for e in order if dist(e) < threshold), None)
+        if match is None and free:
+            slot = free.pop(0)
+            order.append(("pop", i))
+            founded.append(slot)
+            out.append(slot)
+            continue
+        if match is None:
+            overflow += 1
+            match = min(order, key=dist)
+        out.append(match[1] if match[0] == "ref" else out[match[1]])
+    return np.array(out), sorted(founded), overflow
+
+
+@pytest.mark.parametrize("threshold", [3.0, 1.5, 0.9])  # age order, founding, overflow
+def test_speciate_matches_sequential_listing(threshold):
+    """Batched first-match speciation equals the one-genome-at-a-time loop."""
+    params = PARAMS.replace(pop_size=40, s_max=8, c_max=24)
+    rng = np.random.default_rng(int(threshold * 100))
+    pop = _random_gene_sets(rng, 40, params)
+    refs = _random_gene_sets(rng, 8, params)
+    alive = np.zeros(8, bool)
+    alive[[1, 2, 5]] = True
+    ident = rng.permutation(8).astype(np.int32)
+    res = jax.jit(speciate, static_argnums=5)(
+        pop,
+        refs,
+        jnp.asarray(alive),
+        jnp.asarray(ident),
+        jnp.float32(threshold),
+        params,
+    )
+    pairwise = jax.jit(
+        jax.vmap(
+            jax.vmap(distance, (None, 0, None, None, None)), (0, None, None, None, None)
+        )
+    )
+    d_ref = np.asarray(pairwise(pop, refs, params.c1, params.c2, params.c3))
+    d_pop = np.asarray(pairwise(pop, pop, params.c1, params.c2, params.c3))
+    want, founded, overflow = _sequential_speciation(
+        d_ref, d_pop, alive, ident, threshold
+    )
+    np.testing.assert_array_equal(np.asarray(res.species_of), want)
+    assert sorted(np.flatnonzero(np.asarray(res.founded)).tolist()) == founded
+    assert int(res.overflow) == overflow
