@@ -61,8 +61,16 @@ def throughput(num_learners: int, episodes: int, env, qp) -> dict[str, float]:
     }
 
 
-def full_run(env, qp, chunk: int = 50_000) -> dict[str, float]:
-    """The thesis workload: one learner, 1,000,000 episodes, in compiled chunks."""
+def full_run(env, qp, chunk: int = 50_000, episodes: int | None = None) -> dict:
+    """The thesis workload: one learner, 1,000,000 episodes, in compiled chunks.
+
+    ``episodes`` (a multiple of ``chunk``) runs only the first episodes of that
+    ``qp.episodes``-long run, for scaled-down timings.
+    """
+    episodes = qp.episodes if episodes is None else episodes
+    chunk = min(chunk, episodes)
+    if episodes % chunk:
+        raise ValueError(f"episodes={episodes} is not a multiple of chunk={chunk}")
     fn = jax.jit(lambda ls, e: Q.train_chunk(ls, e, chunk, env, qp))
     learners = Q.init_learners(jax.random.key(0), 1)
     t0 = time.perf_counter()
@@ -70,12 +78,13 @@ def full_run(env, qp, chunk: int = 50_000) -> dict[str, float]:
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     useful = 0
-    for start in range(1, qp.episodes + 1, chunk):
+    for start in range(1, episodes + 1, chunk):
         learners, stats = compiled(learners, jnp.int32(start))
         useful += int(np.asarray(stats.length).sum())
     jax.block_until_ready(learners)
     return {"compile_s": compile_s, "run_s": time.perf_counter() - t0,
-            "useful_steps": useful}
+            "useful_steps": useful, "episodes": episodes,
+            "step_slots": episodes * env.max_steps}
 
 
 def main() -> None:

@@ -1,4 +1,4 @@
-"""The ``neatq`` command line: ``neatq train``, ``neatq evaluate``, ``neatq tasks``.
+"""The ``neatq`` command line: ``neatq train``, ``evaluate``, ``tasks``, ``bench``.
 
 User mistakes (bad configs, overrides, run directories, missing checkpoints)
 print one line ``neatq: error: ...`` and exit 2. During training, SIGINT/SIGTERM
@@ -78,7 +78,35 @@ def _parser() -> argparse.ArgumentParser:
         help="list the experiments a config can name",
         description="List the values `task = ...` can take.",
     )
+
+    # No options of its own: everything after `bench` goes to vs_thesis.py,
+    # `neatq bench --help` included.
+    sub.add_parser(
+        "bench",
+        add_help=False,
+        help="time the thesis workloads vs the thesis and same-machine peers",
+        description="Run benchmarks/vs_thesis.py of a source checkout with the "
+        "remaining arguments, e.g. `neatq bench --quick`.",
+    )
     return parser
+
+
+BENCH_SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "vs_thesis.py"
+
+
+def _bench(argv: list[str]) -> int:
+    """``neatq bench ARGS``: ``benchmarks/vs_thesis.py``'s ``main(ARGS)``."""
+    import importlib.util
+
+    if not BENCH_SCRIPT.is_file():
+        raise C.ConfigError(
+            f"bench: {BENCH_SCRIPT} not found; `neatq bench` needs a source checkout "
+            "(git clone, then pip install -e .)"
+        )
+    spec = importlib.util.spec_from_file_location("neatq_bench_vs_thesis", BENCH_SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main(argv, prog="neatq bench")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -159,7 +187,10 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``neatq`` console script; returns the exit code."""
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra and args.command != "bench":
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     # orbax logs failures as multi-line tracebacks; neatq reports them in one line.
     logging.getLogger("absl").setLevel(logging.CRITICAL)
     try:
@@ -167,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
             return _train(args)
         if args.command == "evaluate":
             return _evaluate(args)
+        if args.command == "bench":
+            return _bench(extra)
         for name in sorted(experiments.TASKS):
             print(name)
         return 0

@@ -507,9 +507,22 @@ def run_generation(
 
         # 4. Lanes that ended on the previous step switch individuals now.
         switching = active & ~acting
-        lanes, indiv, fin, nans = finish_lanes(lanes, indiv, switching)
-        new_ind = choose(indiv, lanes.ind < 0, started)
-        lanes, indiv, started = start_lanes(lanes, indiv, new_ind, k_reset, started)
+
+        def switch(args):
+            lanes, indiv, started = args
+            lanes, indiv, fin, nans = finish_lanes(lanes, indiv, switching)
+            new_ind = choose(indiv, lanes.ind < 0, started)
+            lanes, indiv, started = start_lanes(lanes, indiv, new_ind, k_reset, started)
+            return lanes, indiv, started, fin, nans
+
+        def stay(args):
+            return (*args, jnp.int32(0), jnp.int32(0))
+
+        # Most steps of long episodes switch nothing: skip the selection then.
+        idle_with_budget = jnp.any(lanes.ind < 0) & (started < budget)
+        lanes, indiv, started, fin, nans = jax.lax.cond(
+            jnp.any(switching) | idle_with_budget, switch, stay, (lanes, indiv, started)
+        )
         counts = carry.counts
         counts = _Counts(
             env_steps=counts.env_steps + jnp.sum(acting, dtype=jnp.int32),

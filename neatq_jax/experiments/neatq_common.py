@@ -4,6 +4,11 @@ Each generation is one compiled :func:`neatq_jax.neatq.run_generation` call (all
 episodes, all lanes, TD learning included), then the learned weights are written
 back (Lamarckian) and NEAT reproduces. ``metrics.jsonl`` gets one line per
 generation; the solving episode's network goes to ``solution.json``.
+
+The trainer state (:func:`initial_state`: the whole NEAT state, the run totals
+and the solution record) is checkpointed after every ``checkpoint.every``
+generations; ``neatq train --resume`` continues from the latest one and ends
+bit-identical to an uninterrupted run except :data:`WALL_TIME_FIELDS`.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
+from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted
 from neatq_jax.experiments.xor import genome_from_json, genome_to_json
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
@@ -126,21 +132,29 @@ def write_trace(run: RunDir, name: str, rows: np.ndarray, scoring: Scoring) -> N
     run.write_csv(name, ("t", *scoring.fields), body)
 
 
-def evaluate_greedy(genome: G.Genome, task: NQ.Task, neat: G.NeatParams,
-                    scoring: Scoring, run: RunDir) -> dict[str, Any]:
+def evaluate_greedy(
+    genome: G.Genome, task: NQ.Task, neat: G.NeatParams, scoring: Scoring, run: RunDir
+) -> dict[str, Any]:
     """Greedy rollout of a solution: metrics, and ``trajectory.csv`` in ``run``."""
     rollout = jax.jit(NQ.greedy_rollout, static_argnums=(2, 3))
     rows, rewards, live = jax.device_get(
-        rollout(G.dense_weights(genome), genome, task, neat))
+        rollout(G.dense_weights(genome), genome, task, neat)
+    )
     rows = rows[live]
     write_trace(run, "trajectory.csv", rows, scoring)
-    return {**scoring.score(rows), "return": float(np.sum(rewards)),
-            "env_steps": int(live.sum())}
+    return {
+        **scoring.score(rows),
+        "return": float(np.sum(rewards)),
+        "env_steps": int(live.sum()),
+    }
 
 
-def evaluate_run(run: RunDir, make_task: Callable[[C.Config], NQ.Task],
-                 neat_of: Callable[[C.Config], G.NeatParams],
-                 scoring_of: Callable[[NQ.Task], Scoring]) -> dict[str, Any]:
+def evaluate_run(
+    run: RunDir,
+    make_task: Callable[[C.Config], NQ.Task],
+    neat_of: Callable[[C.Config], G.NeatParams],
+    scoring_of: Callable[[NQ.Task], Scoring],
+) -> dict[str, Any]:
     """``neatq evaluate``: re-run the greedy rollout of a run's ``solution.json``."""
     from neatq_jax.experiments import load
 
@@ -149,11 +163,71 @@ def evaluate_run(run: RunDir, make_task: Callable[[C.Config], NQ.Task],
         data = json.loads(run.file("solution.json").read_text())
     except OSError:
         raise C.ConfigError(
-            f"{run.path}: no solution.json (the run did not solve)") from None
+            f"{run.path}: no solution.json (the run did not solve)"
+        ) from None
     neat, task = neat_of(cfg), make_task(cfg)
     genome = genome_from_json(data, neat)
-    return {"task": cfg["task"],
-            "greedy": evaluate_greedy(genome, task, neat, scoring_of(task), run)}
+    return {
+        "task": cfg["task"],
+        "greedy": evaluate_greedy(genome, task, neat, scoring_of(task), run),
+    }
+
+
+# Module-level jits with the (hashable) params static: repeated runs in one
+# process (tests, notebooks, resumes) reuse the compiled programs.
+_run_generation = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4, 5))
+_inherit = jax.jit(NQ.inherit, static_argnums=2)
+
+# Fields of summary.json and of each metrics.jsonl line that measure time; all
+# others are bit-identical between a resumed and an uninterrupted run.
+WALL_TIME_FIELDS = ("wall_time_s", "compile_time_s", "env_steps_per_s")
+
+_TOTALS = ("env_steps", "episodes", "lane_steps", "nan_episodes")
+
+
+def no_solution(population: G.Population, out: NQ.GenerationResult) -> dict[str, Any]:
+    """The solution record of a run that has not solved: zeros, fixed shapes.
+
+    ``out`` gives the trace's shape and dtypes (a result or its ``out_info``).
+    The record always has these shapes, so one restore template fits every
+    checkpoint of a run; ``generation`` 0 means "no solution".
+    """
+    genome = jax.tree.map(lambda x: np.zeros(x.shape[1:], x.dtype), population)
+    return {
+        "generation": np.zeros((), np.int64),
+        "genome": genome,
+        "trace": np.zeros(out.solved_trace.shape, out.solved_trace.dtype),
+        "length": np.zeros((), np.int64),
+        "return": np.zeros((), out.solved_return.dtype),
+    }
+
+
+def _add_totals(totals: dict[str, Any], res: NQ.GenerationResult) -> dict[str, Any]:
+    """The run totals after generation result ``res``, as int64 numpy scalars."""
+    counts = {
+        "env_steps": res.env_steps,
+        "episodes": res.episodes_done,
+        "lane_steps": res.lane_steps,
+        "nan_episodes": res.nan_episodes,
+    }
+    return {k: np.asarray(int(totals[k]) + int(counts[k]), np.int64) for k in _TOTALS}
+
+
+def initial_state(neat_state: G.NeatState, out: NQ.GenerationResult) -> dict[str, Any]:
+    """The trainer state before generation 1: the checkpointed pytree.
+
+    ``neat`` is the whole :class:`~neatq_jax.genome.NeatState` (population,
+    species and stagnation records, innovation record, threshold, generation,
+    key data); ``totals`` the run's counters as int64 numpy scalars (no int32
+    overflow); ``solution`` the solving episode's record (:func:`no_solution`
+    until one is found: the genome with its learned weights, the padded trace,
+    its length and return).
+    """
+    return {
+        "neat": neat_state,
+        "totals": {k: np.zeros((), np.int64) for k in _TOTALS},
+        "solution": no_solution(neat_state.population, out),
+    }
 
 
 def train_neatq(
@@ -164,93 +238,156 @@ def train_neatq(
     neat: G.NeatParams,
     scoring: Scoring,
     thesis: dict[str, Any],
+    *,
+    resume: bool = False,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Evolve with NEAT+Q until an episode succeeds or generations run out.
 
     The solving episode (the thesis reports this one) is scored from its trace
     and written to ``solving_episode.csv``; the solution's deterministic greedy
     rollout (no exploration, no learning) to ``trajectory.csv``.
+
+    Checkpoints go to ``run/checkpoints`` after every ``checkpoint.every``
+    generations (step = generations done; step 0 is the initial state) and after
+    the last one (the solving one, if any). With ``resume`` the latest good
+    checkpoint is restored and evolution goes on with the next generation; a
+    generation is a pure function of (state, generation number), so the result
+    equals an uninterrupted run's except :data:`WALL_TIME_FIELDS`. ``force``
+    accepts a config that differs from the checkpoint's.
     """
     qp = q_params(cfg)
     generations = cfg["neatq"]["generations"]
     key = jax.random.key(cfg["seed"])
     k_init, k_run = jax.random.split(key)
-    gen_fn = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4, 5))
     try:
         sharding = NQ.lane_sharding(qp.num_lanes(neat.pop_size))
     except ValueError as err:
         raise C.ConfigError(f"neatq.lanes: {err}") from None
     if sharding is not None:
         progress.message(f"neatq: lanes sharded over {jax.device_count()} devices")
-    inherit = jax.jit(NQ.inherit, static_argnums=2)
     start = time.perf_counter()
-    state = G.init(k_init, neat)
-    compile_s = 0.0
-    totals = {"env_steps": 0, "episodes": 0, "lane_steps": 0, "nan_episodes": 0}
-    solution = None
-    progress.start(generations, "generations")
-    gen = 0
-    for gen in range(1, generations + 1):
-        t0 = time.perf_counter()
-        gen_key = jax.random.fold_in(k_run, gen)
-        if gen == 1:
-            compiled = gen_fn.lower(
-                state.population, gen_key, task, neat, qp, sharding
-            ).compile()
-            compile_s = time.perf_counter() - t0
-            t0 = time.perf_counter()
-        res = jax.block_until_ready(compiled(state.population, gen_key))
-        seconds = time.perf_counter() - t0
-        pop = inherit(state.population, res, qp)
-        totals["env_steps"] += int(res.env_steps)
-        totals["episodes"] += int(res.episodes_done)
-        totals["lane_steps"] += int(res.lane_steps)
-        totals["nan_episodes"] += int(res.nan_episodes)
-        if bool(res.solved):
-            index = int(res.solved_individual)
-            genome = G.take(state.population, index)
-            solution = (
-                gen,
-                jax.device_get(G.write_back_weights(genome, res.solved_weights)),
+    prior_wall = prior_compile = 0.0  # spent by earlier sessions of this run
+    neat_state = G.init(k_init, neat)
+    t0 = time.perf_counter()
+    # Lowered (traced) now for the result's shapes, which the restore template
+    # needs; compiled only when a generation is to run.
+    lowered = _run_generation.lower(
+        neat_state.population, jax.random.fold_in(k_run, 1), task, neat, qp, sharding
+    )
+    compile_s = time.perf_counter() - t0
+    compiled = None
+    state = initial_state(neat_state, lowered.out_info)
+
+    def wall() -> float:
+        """Wall time of the whole run so far, earlier sessions included."""
+        return prior_wall + time.perf_counter() - start
+
+    def extra() -> dict[str, Any]:
+        """Experiment metadata stored with each checkpoint."""
+        return {
+            "compile_time_s": prior_compile + compile_s,
+            "solved_generation": int(state["solution"]["generation"]) or None,
+        }
+
+    with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
+        if resume:
+            restored = ckpt.resume(state, force=force)
+            gen, state = restored.step, restored.state
+            prior_wall = restored.metadata["wall_time_s"]
+            prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
+            progress.message(
+                f"neatq: resuming from checkpoint {gen} "
+                f"({gen}/{generations} generations)"
             )
-            rows = np.asarray(res.solved_trace)[: int(res.solved_length)]
-            write_trace(run, "solving_episode.csv", rows, scoring)
-            solving_episode = {
-                **scoring.score(rows),
-                "return": float(res.solved_return),
-                "env_steps": int(res.solved_length),
-            }
-            metrics: dict[str, Any] = {}
         else:
-            state, m = G.tell(state._replace(population=pop), res.fitness, None, neat)
-            metrics = {k: v.item() for k, v in jax.device_get(m).items()}
-        record = _record(gen, res, metrics, seconds, time.perf_counter() - start)
-        run.append_metrics(record)
-        progress.update(
-            gen,
-            f"best {record['best_fitness']:7.3f}  "
-            f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s"
-            + ("  SOLVED" if solution else ""),
-        )
-        if solution is not None:
-            break
-    wall_s = time.perf_counter() - start
+            gen = 0
+            ckpt.save(0, state, wall_time_s=0.0, extra=extra(), force=True)
+
+        def stop_here() -> Interrupted:
+            """Save the last complete generation and build the stop to raise."""
+            ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=True)
+            return Interrupted(
+                stop.signum, run.path, f"after generation {gen}/{generations}"
+            )
+
+        progress.start(generations, "generations")
+        while gen < generations and not state["solution"]["generation"]:
+            if stop.requested:  # arrived before the first generation
+                raise stop_here()
+            gen += 1
+            t0 = time.perf_counter()
+            if compiled is None:
+                compiled = lowered.compile()
+                compile_s += time.perf_counter() - t0
+                t0 = time.perf_counter()
+            population = state["neat"].population
+            gen_key = jax.random.fold_in(k_run, gen)
+            res = jax.block_until_ready(compiled(population, gen_key))
+            seconds = time.perf_counter() - t0
+            totals = _add_totals(state["totals"], res)
+            if bool(res.solved):
+                genome = G.take(population, int(res.solved_individual))
+                solution = {
+                    "generation": np.asarray(gen, np.int64),
+                    "genome": jax.device_get(
+                        G.write_back_weights(genome, res.solved_weights)
+                    ),
+                    "trace": np.asarray(res.solved_trace),
+                    "length": np.asarray(int(res.solved_length), np.int64),
+                    "return": np.asarray(res.solved_return),
+                }
+                state = dict(state, totals=totals, solution=solution)
+                metrics: dict[str, Any] = {}
+            else:
+                pop = _inherit(population, res, qp)
+                neat_state, m = G.tell(
+                    state["neat"]._replace(population=pop), res.fitness, None, neat
+                )
+                state = dict(state, neat=neat_state, totals=totals)
+                metrics = {k: v.item() for k, v in jax.device_get(m).items()}
+            record = _record(gen, res, metrics, seconds, wall())
+            run.append_metrics(record)  # before the save: it records the length
+            if stop.requested:
+                raise stop_here()
+            solved = bool(res.solved)
+            # A solved generation ends the run: always save it (the record).
+            ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=solved)
+            progress.update(
+                gen,
+                f"best {record['best_fitness']:7.3f}  "
+                f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s"
+                + ("  SOLVED" if solved else ""),
+            )
+        ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=True)
+    wall_s = wall()
+    compile_s += prior_compile
     progress.finish()
+    totals = {k: int(v) for k, v in state["totals"].items()}
+    solution = state["solution"]
+    solved = bool(solution["generation"])
     summary: dict[str, Any] = {
         "task": cfg["task"],
-        "solved": solution is not None,
-        "generation_solved": solution[0] if solution else None,
+        "solved": solved,
+        "generation_solved": int(solution["generation"]) if solved else None,
         "generations_run": gen,
         "pop_size": neat.pop_size,
         **totals,
         "lane_utilisation": totals["env_steps"] / max(totals["lane_steps"], 1),
     }
-    if solution is not None:
-        genome = solution[1]
+    if solved:
+        # Written from the record, so a resume of a finished run rewrites it too.
+        rows = solution["trace"][: int(solution["length"])]
+        write_trace(run, "solving_episode.csv", rows, scoring)
+        genome = solution["genome"]
         run.write_json("solution.json", genome_to_json(genome))
         summary["hidden_nodes"] = int(G.num_hidden(genome))
         summary["enabled_connections"] = int(G.num_enabled(genome))
-        summary["solving_episode"] = solving_episode
+        summary["solving_episode"] = {
+            **scoring.score(rows),
+            "return": float(solution["return"]),
+            "env_steps": int(solution["length"]),
+        }
         summary["greedy"] = evaluate_greedy(genome, task, neat, scoring, run)
     summary.update(
         {
@@ -258,7 +395,8 @@ def train_neatq(
             "compile_time_s": compile_s,
             "env_steps_per_s": totals["env_steps"] / max(wall_s - compile_s, 1e-9),
             "thesis": thesis,
-            "wall_time_fields": ["wall_time_s", "compile_time_s", "env_steps_per_s"],
+            # Apply to summary.json and to every metrics.jsonl line.
+            "wall_time_fields": list(WALL_TIME_FIELDS),
         }
     )
     run.write_json("summary.json", summary)

@@ -17,7 +17,7 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
-from neatq_jax.experiments import checkpoint_section, top_fields
+from neatq_jax.experiments import checkpoint_section, neatq_common, top_fields
 from neatq_jax.experiments.neatq_common import (
     Scoring,
     evaluate_run,
@@ -103,10 +103,24 @@ def neat_of(cfg: C.Config) -> G.NeatParams:
     return neat_params(cfg["neat"], N_INPUTS, N_OUTPUTS)
 
 
-def train(cfg: C.Config, run: RunDir, progress: Progress) -> dict[str, Any]:
+RESUMABLE = True  # train() takes resume=/force= (``neatq train --resume``)
+WALL_TIME_FIELDS = neatq_common.WALL_TIME_FIELDS  # named in summary.json
+
+
+def train(
+    cfg: C.Config,
+    run: RunDir,
+    progress: Progress,
+    *,
+    resume: bool = False,
+    force: bool = False,
+) -> dict[str, Any]:
     """Run NEAT+Q on the walker; write the run directory; return the summary."""
     tk = make_task(cfg)
-    return train_neatq(cfg, run, progress, tk, neat_of(cfg), scoring(tk), THESIS)
+    return train_neatq(
+        cfg, run, progress, tk, neat_of(cfg), scoring(tk), THESIS,
+        resume=resume, force=force,
+    )  # fmt: skip
 
 
 def evaluate(run: RunDir) -> dict[str, Any]:

@@ -9,6 +9,11 @@ generation is evaluated at once.
 Run directory: ``metrics.jsonl`` has one line per generation (fitness, species,
 threshold, mean hidden nodes and enabled connections, skipped mutations, ...),
 ``summary.json`` the result, ``solution.json`` the solving (or best) genome.
+
+The trainer state (:func:`initial_state`: the NeatState, the best network so far
+and the solution) is checkpointed after every ``checkpoint.every`` generations;
+``neatq train --resume`` continues from the latest one and ends bit-identical to
+an uninterrupted run except :data:`WALL_TIME_FIELDS`.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import genome as G
+from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted
 from neatq_jax.experiments import checkpoint_section, top_fields
 from neatq_jax.genome.params import field_docs
 from neatq_jax.progress import Progress
@@ -146,55 +152,159 @@ def _generation_record(gen: int, metrics: dict[str, Any], n_solved: int) -> dict
     }
 
 
-def train(cfg: C.Config, run: RunDir, progress: Progress) -> dict[str, Any]:
+# Module-level jits with the (hashable) params static: repeated runs in one
+# process (tests, notebooks, resumes) reuse the compiled programs.
+_fitness = jax.jit(xor_fitness, static_argnums=1)
+_outputs = jax.jit(xor_outputs, static_argnums=1)
+
+RESUMABLE = True  # train() takes resume=/force= (``neatq train --resume``)
+
+# Fields of summary.json and of each metrics.jsonl line that measure time; all
+# others are bit-identical between a resumed and an uninterrupted run.
+WALL_TIME_FIELDS = ("wall_time_s", "compile_time_s")
+
+
+def _genome(pop: G.Population, index: int) -> G.Genome:
+    """Genome ``index`` of ``pop`` as numpy arrays (host memory, checkpointable)."""
+    return jax.device_get(G.take(pop, index))
+
+
+def initial_state(cfg: C.Config) -> dict[str, Any]:
+    """The trainer state before generation 1: the checkpointed pytree.
+
+    ``neat`` is the whole :class:`~neatq_jax.genome.NeatState` (its key data
+    drives every ``tell``); ``best`` the best network seen so far (``fitness``
+    float64 [], −1 before generation 1, and its ``genome``, numpy); ``solution``
+    the solving network (``generation`` int64 [], 0 until one solves, then its
+    ``fitness`` and ``genome``). Fixed shapes, so one restore template fits every
+    checkpoint of a run.
+    """
+    neat = G.init(jax.random.key(cfg["seed"]), params(cfg))
+    first = _genome(G.ask(neat), 0)
+    return {
+        "neat": neat,
+        "best": {"fitness": np.asarray(-1.0, np.float64), "genome": first},
+        "solution": {
+            "generation": np.zeros((), np.int64),
+            "fitness": np.zeros((), np.float64),
+            "genome": jax.tree.map(np.zeros_like, first),
+        },
+    }
+
+
+def train(
+    cfg: C.Config,
+    run: RunDir,
+    progress: Progress,
+    *,
+    resume: bool = False,
+    force: bool = False,
+) -> dict[str, Any]:
     """Evolve until solved or out of generations; write the run directory.
 
-    ``wall_time_s`` is the evolution after compilation (``compile_time_s``).
+    ``wall_time_s`` is the evolution after compilation (``compile_time_s``),
+    over all sessions of a resumed run. Checkpoints go to ``run/checkpoints``
+    after every ``checkpoint.every`` generations (step = generations done; step
+    0 is the initial state) and after the last one (the solving one, if any).
+    With ``resume`` the latest good checkpoint is restored and evolution goes on
+    with the next generation; ``tell`` draws from the key in the NeatState, so
+    the result equals an uninterrupted run's except :data:`WALL_TIME_FIELDS`.
+    ``force`` accepts a config that differs from the checkpoint's.
     """
     p = params(cfg)
     generations = cfg["xor"]["generations"]
-    fitness_fn = jax.jit(lambda pop: xor_fitness(pop, p))
-    start = time.perf_counter()
-    state = G.init(jax.random.key(cfg["seed"]), p)
+    t0 = time.perf_counter()
+    state = initial_state(cfg)
     # Compile once up front (tell is pure, the result is discarded) so that
     # wall_time_s measures evolution only.
-    jax.block_until_ready(G.tell(state, fitness_fn(G.ask(state))[0], None, p))
-    compile_s = time.perf_counter() - start
+    neat = state["neat"]
+    jax.block_until_ready(G.tell(neat, _fitness(G.ask(neat), p)[0], None, p))
+    compile_s = time.perf_counter() - t0
+    prior_wall = prior_compile = 0.0  # spent by earlier sessions of this run
     start = time.perf_counter()
-    solution = None  # (fitness, genome) of the solving network
-    best = (-1.0, G.take(G.ask(state), 0))  # best network seen, if none solves
-    progress.start(generations, "generations")
-    gen = 0
-    for gen in range(1, generations + 1):
-        pop = G.ask(state)
-        fitness, solved = fitness_fn(pop)
-        state, metrics = G.tell(state, fitness, None, p)
-        metrics = {k: v.item() for k, v in jax.device_get(metrics).items()}
-        solved = np.asarray(solved)
-        run.append_metrics(
-            {
-                **_generation_record(gen, metrics, int(solved.sum())),
-                "wall_time_s": time.perf_counter() - start,
-            }
-        )
-        if metrics["best_fitness"] > best[0]:
-            best = (metrics["best_fitness"], G.take(pop, metrics["best_index"]))
-        progress.update(
-            gen,
-            f"best {metrics['best_fitness']:6.3f}  species {metrics['species']:3d}",
-        )
-        if solved.any():
-            f = np.where(solved, np.asarray(fitness), -np.inf)
-            solution = (float(f.max()), G.take(pop, int(np.argmax(f))))
-            break
-    wall_s = time.perf_counter() - start
+
+    def wall() -> float:
+        """Wall time of the whole run so far, earlier sessions included."""
+        return prior_wall + time.perf_counter() - start
+
+    def extra() -> dict[str, Any]:
+        """Experiment metadata stored with each checkpoint."""
+        return {
+            "compile_time_s": prior_compile + compile_s,
+            "solved_generation": int(state["solution"]["generation"]) or None,
+        }
+
+    with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
+        if resume:
+            restored = ckpt.resume(state, force=force)
+            gen, state = restored.step, restored.state
+            prior_wall = restored.metadata["wall_time_s"]
+            prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
+            progress.message(
+                f"neatq: resuming from checkpoint {gen} "
+                f"({gen}/{generations} generations)"
+            )
+        else:
+            gen = 0
+            ckpt.save(0, state, wall_time_s=0.0, extra=extra(), force=True)
+
+        def stop_here() -> Interrupted:
+            """Save the last complete generation and build the stop to raise."""
+            ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=True)
+            return Interrupted(
+                stop.signum, run.path, f"after generation {gen}/{generations}"
+            )
+
+        progress.start(generations, "generations")
+        while gen < generations and not int(state["solution"]["generation"]):
+            if stop.requested:  # arrived before the first generation
+                raise stop_here()
+            gen += 1
+            pop = G.ask(state["neat"])
+            fitness, solved = _fitness(pop, p)
+            neat, metrics = G.tell(state["neat"], fitness, None, p)
+            metrics = {k: v.item() for k, v in jax.device_get(metrics).items()}
+            solved = np.asarray(solved)
+            best, solution = state["best"], state["solution"]
+            if metrics["best_fitness"] > float(best["fitness"]):
+                best = {
+                    "fitness": np.asarray(metrics["best_fitness"], np.float64),
+                    "genome": _genome(pop, metrics["best_index"]),
+                }
+            if solved.any():
+                f = np.where(solved, np.asarray(fitness), -np.inf)
+                solution = {
+                    "generation": np.asarray(gen, np.int64),
+                    "fitness": np.asarray(float(f.max()), np.float64),
+                    "genome": _genome(pop, int(np.argmax(f))),
+                }
+            state = {"neat": neat, "best": best, "solution": solution}
+            run.append_metrics(  # before the save: it records the length
+                {
+                    **_generation_record(gen, metrics, int(solved.sum())),
+                    "wall_time_s": wall(),
+                }
+            )
+            if stop.requested:
+                raise stop_here()
+            # A solving generation ends the run: always save it (the record).
+            ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=solved.any())
+            progress.update(
+                gen,
+                f"best {metrics['best_fitness']:6.3f}  species {metrics['species']:3d}",
+            )
+        ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=True)
+    wall_s = wall()
+    compile_s += prior_compile
     progress.finish()
-    fitness, genome = solution if solution is not None else best
-    outputs = np.asarray(jax.jit(xor_outputs, static_argnums=1)(G.stack([genome]), p))
+    solved = bool(state["solution"]["generation"])
+    record = state["solution"] if solved else state["best"]
+    fitness, genome = float(record["fitness"]), record["genome"]
+    outputs = np.asarray(_outputs(G.stack([genome]), p))
     summary = {
         "task": "xor",
-        "solved": solution is not None,
-        "generation_solved": gen if solution is not None else None,
+        "solved": solved,
+        "generation_solved": gen if solved else None,
         "generations_run": gen,
         "pop_size": p.pop_size,
         "evaluations": gen * p.pop_size,
@@ -204,7 +314,8 @@ def train(cfg: C.Config, run: RunDir, progress: Progress) -> dict[str, Any]:
         "outputs": [float(o) for o in outputs[0]],
         "wall_time_s": wall_s,
         "compile_time_s": compile_s,
-        "wall_time_fields": ["wall_time_s", "compile_time_s"],
+        # Apply to summary.json and to every metrics.jsonl line.
+        "wall_time_fields": list(WALL_TIME_FIELDS),
     }
     run.write_json("solution.json", genome_to_json(genome))
     run.write_json("summary.json", summary)

@@ -1,0 +1,88 @@
+"""Run one experiment config over several seeds and variants; print a results table.
+
+    python benchmarks/seeds.py configs/walker_neatq.toml --seeds 0 1 2 3 4
+    python benchmarks/seeds.py configs/pendulum_neatq.toml --seeds 0 1 2 3 4 \\
+        --set neatq.episodes_per_individual=10 --set neatq.generations=10 \\
+        --variant ie-seed: --variant uniform:neatq.selection=uniform \\
+        --variant ie-autodiff:neatq.td_update=autodiff
+
+Each run trains in-process into ``--out/<variant>/seed<N>`` exactly as
+``neatq train CONFIG --seed N --set ...`` would. Columns are dotted paths into
+``summary.json`` (``--column``); a results JSON lands in ``--out/results.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+from pathlib import Path
+from typing import Any
+
+from neatq_jax import experiments
+from neatq_jax.progress import Progress
+from neatq_jax.rundir import RunDir
+
+DEFAULT_COLUMNS = (
+    "solved", "generation_solved", "wall_time_s", "hidden_nodes", "enabled_connections",
+)  # fmt: skip
+
+
+def lookup(summary: dict[str, Any], path: str) -> Any:
+    """``summary`` value at a dotted ``path`` (None when absent)."""
+    value: Any = summary
+    for part in path.split("."):
+        if not isinstance(value, dict) or part not in value:
+            return None
+        value = value[part]
+    return value
+
+
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """``name:section.key=value,section.key=value`` → (name, overrides)."""
+    name, _, rest = text.partition(":")
+    return name, [item for item in rest.split(",") if item]
+
+
+def main() -> None:
+    """Run every (variant, seed) and print one row each plus a mean row."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("config")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--set", dest="overrides", action="append", default=[])
+    parser.add_argument("--variant", action="append", default=[],
+                        help="name:section.key=value,... (repeatable)")
+    parser.add_argument("--column", action="append", default=[])
+    parser.add_argument("--out", default="runs/seeds")
+    args = parser.parse_args()
+    columns = args.column or list(DEFAULT_COLUMNS)
+    variants = [parse_variant(v) for v in args.variant] or [("default", [])]
+    out = Path(args.out)
+    results = []
+    print("| variant | seed | " + " | ".join(columns) + " |")
+    print("|---" * (len(columns) + 2) + "|")
+    for name, extra in variants:
+        rows = []
+        for seed in args.seeds:
+            cfg, module = experiments.load(args.config, args.overrides + extra, seed)
+            run = RunDir.create(out / name / f"seed{seed}", force=True)
+            run.write_config(cfg)
+            summary = module.train(cfg, run, Progress(quiet=True))
+            row = [lookup(summary, c) for c in columns]
+            rows.append(row)
+            results.append({"variant": name, "seed": seed, "overrides": extra,
+                            **dict(zip(columns, row, strict=True))})
+            cells = [f"{v:.3g}" if isinstance(v, float) else str(v) for v in row]
+            print(f"| {name} | {seed} | " + " | ".join(cells) + " |", flush=True)
+        means = []
+        for i in range(len(columns)):
+            nums = [r[i] for r in rows if isinstance(r[i], int | float)]
+            means.append(f"{statistics.mean(nums):.3g}±{statistics.pstdev(nums):.2g}"
+                         if nums else "-")
+        print(f"| {name} | mean±std | " + " | ".join(means) + " |", flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

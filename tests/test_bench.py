@@ -1,0 +1,181 @@
+"""benchmarks/vs_thesis.py at a tiny scale; the NumPy walker peer against the engine."""
+
+import importlib.util
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from neatq_jax import neatq as NQ
+from neatq_jax.genome import network as net
+from neatq_jax.genome.layout import KIND_HIDDEN, KIND_OUTPUT
+from neatq_jax.physics import walker as phys
+from neatq_jax.tasks import walker as task
+
+ROOT = Path(__file__).resolve().parents[1]
+WORKLOAD_KEYS = {
+    "label", "scaled", "scale_note", "thesis", "measured", "compile_s", "full_scale",
+    "env_steps_per_s", "episodes_per_s", "generations_per_hour", "time_to_solution_s",
+    "speedup_vs_thesis", "speedup_vs_thesis_excl_compile",
+}  # fmt: skip
+
+
+def _peer():
+    """benchmarks/numpy_walker_peer.py, imported by path."""
+    spec = importlib.util.spec_from_file_location(
+        "neatq_bench_numpy_walker_peer", ROOT / "benchmarks" / "numpy_walker_peer.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+peer = _peer()
+
+
+def _jax_rollout(state, actions, params):
+    """``step_env`` over ``actions``: physics states, rewards, strikes, falls."""
+
+    def body(s, a):
+        _, s2, r, term, _, info = task.step_env(s, a, params)
+        return s2, (s2.physics, r, info["strike"], term)
+
+    return jax.lax.scan(body, state, jnp.asarray(actions, jnp.int32))[1]
+
+
+def _peer_rollout(s, actions):
+    xs, rs, strikes, terms = [], [], [], []
+    for a in actions:
+        _, s, r, term, _, strike = peer.step(s, int(a))
+        xs.append(s["x"])
+        rs.append(r)
+        strikes.append(strike)
+        terms.append(term)
+    return np.array(xs), np.array(rs), np.array(strikes), np.array(terms)
+
+
+def _pre_strike():
+    """Swing foot 2 mrad above the ground in front, retracting: strikes at once."""
+    a = 0.2
+    x = np.array([math.pi / 2 - a, 3 * math.pi / 2 + a + 2e-3, math.pi / 2 + 0.05,
+                  -1.0, -1.5, 0.3, 40.0, -5.0])  # fmt: skip
+    return x
+
+
+@pytest.mark.parametrize("start", ["reset", "pre_strike"])
+def test_numpy_peer_steps_like_jax_step_env(start):
+    """Same action sequence, float64: the peer's states match ``step_env`` to 1e-4."""
+    rng = np.random.default_rng(1)
+    actions = rng.integers(0, 6, 300)
+    with jax.enable_x64(True):
+        params = task.make_params(dtype="float64")
+        _, js = task.reset(jax.random.key(0), params)
+        ps = peer.reset()
+        if start == "pre_strike":
+            x = _pre_strike()
+            h = float(phys.foot_height(jnp.asarray(x), params.physics))
+            js = js._replace(physics=jnp.asarray(x), prev_foot_height=jnp.asarray(h),
+                             cos_theta1_prev=jnp.cos(jnp.asarray(x[0])))  # fmt: skip
+            ps = {"x": x, "h_prev": h, "cos_prev": math.cos(x[0]), "step": 0}
+        out = _jax_rollout(js, actions, params)
+        jx, jr, jstrike, jterm = (np.asarray(v) for v in out)
+    px, pr, pstrike, pterm = _peer_rollout(ps, actions)
+    # All 300 steps, falls included: the walker keeps integrating after one.
+    np.testing.assert_allclose(px, jx, atol=1e-4, rtol=0)
+    np.testing.assert_allclose(pr, jr, atol=1e-6)
+    np.testing.assert_array_equal(pstrike, jstrike)
+    np.testing.assert_array_equal(pterm, jterm)
+    if start == "pre_strike":
+        assert jstrike[0]  # the impact branch was compared
+
+
+def test_numpy_peer_forward_and_backprop_match_the_engine():
+    """Peer relaxation and backprop rule = ``relax`` and ``seed_update`` (1 hidden)."""
+    n, n_in = 24, peer.N_IN
+    kind = np.zeros(n, np.int32)
+    kind[:n_in], kind[n_in] = 1, 4
+    kind[peer.OUT0 : peer.OUT0 + peer.N_OUT] = KIND_OUTPUT
+    hidden = peer.OUT0 + peer.N_OUT
+    kind[hidden] = KIND_HIDDEN
+    rng = np.random.default_rng(0)
+    w = np.zeros((n, n))
+    w[: n_in + 1, peer.OUT0 : hidden] = rng.uniform(-2.5, 2.5, (n_in + 1, peer.N_OUT))
+    w[0, hidden], w[hidden, peer.OUT0 + 2], w[hidden, hidden] = 0.7, -1.2, 0.3
+    mask = w != 0
+    x = rng.uniform(-1, 1, n_in)
+    is_unit = (kind == KIND_OUTPUT) | (kind == KIND_HIDDEN)
+    cap = 3 * int(mask.sum())
+    y_peer = peer.relax(w, is_unit, x, cap)
+    slot, delta = peer.OUT0 + 2, 0.37
+    w_peer = peer.backprop(w, mask, y_peer, slot, delta, 1)
+    with jax.enable_x64(True):
+        y_jax = net.relax(jnp.asarray(w), jnp.asarray(kind), jnp.asarray(x), cap)[0]
+        w_jax = NQ.seed_update(
+            jnp.asarray(w)[None], jnp.asarray(mask)[None], y_jax[None],
+            jnp.asarray([slot]), jnp.asarray([delta]), jnp.asarray([1], jnp.int32),
+            peer.LR,
+        )[0]  # fmt: skip
+    np.testing.assert_allclose(y_peer, np.asarray(y_jax), atol=1e-12)
+    np.testing.assert_allclose(w_peer, np.asarray(w_jax), atol=1e-12)
+    assert not np.allclose(w_peer, w)  # the update did something
+
+
+def test_numpy_peer_measures_throughput():
+    r = peer.measure(0.2)
+    assert r["env_steps"] > 0 and r["env_steps_per_s"] > 0
+
+
+def test_bench_tiny_writes_the_results_schema(tmp_path):
+    """``neatq bench --tiny``: every workload block, the machine, the peer ratios."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "neatq_jax.cli", "bench", "--tiny", "--out",
+         str(tmp_path)],
+        capture_output=True, text=True, cwd=ROOT, env=env, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (path,) = tmp_path.glob("*-tiny.json")
+    assert path.with_suffix(".md").is_file()
+    res = json.loads(path.read_text())
+    assert res["mode"] == "tiny" and res["scaled"] is True
+    for key in ("cpu", "cores", "ram_gib", "jax", "jaxlib", "devices",
+                "load_average_start", "load_average_end"):  # fmt: skip
+        assert key in res["machine"], key
+    assert set(res["workloads"]) == {"tabular", "pendulum", "walker"}
+    for name, w in res["workloads"].items():
+        assert WORKLOAD_KEYS <= set(w), (name, WORKLOAD_KEYS - set(w))
+        assert w["scaled"] and w["scale_note"].startswith("scaled: "), name
+        assert w["compile_s"] > 0 and w["speedup_vs_thesis"] > 0, name
+        assert set(w["time_to_solution_s"]) >= {"median", "min", "max", "n"}
+    walker = res["workloads"]["walker"]
+    assert len(walker["seeds"]) == 1 and "s_per_generation" in walker["seeds"][0]
+    assert res["peers"]["numpy_walker"]["ratio"] > 0
+    xor = res["peers"]["neat_python_xor"]
+    assert xor["ours_s_per_generation"] > 0
+    assert (xor["ratio"] is not None) == xor["available"]
+    # Every printed line of a scaled workload says so.
+    table = [ln for ln in proc.stdout.splitlines() if ln.startswith(("==", "  "))]
+    assert table and all("[scaled: " in ln or "[shortened: " in ln for ln in table)
+
+
+def test_bench_cli_help_and_one_line_errors():
+    """``neatq bench --help`` is vs_thesis.py's; a bad flag: one error line, exit 2."""
+    run = lambda *a: subprocess.run(  # noqa: E731
+        [sys.executable, "-m", "neatq_jax.cli", "bench", *a],
+        capture_output=True, text=True, cwd=ROOT, timeout=120,
+    )  # fmt: skip
+    helped = run("--help")
+    assert helped.returncode == 0 and "usage: neatq bench" in helped.stdout
+    assert "--quick" in helped.stdout
+    for bad in (["--bogus"], ["--tabular-episodes", "70000"]):
+        proc = run(*bad)
+        assert proc.returncode == 2
+        assert proc.stderr.strip().count("\n") == 0, proc.stderr
+        assert proc.stderr.startswith("neatq bench: error: ")
