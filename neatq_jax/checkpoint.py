@@ -491,3 +491,72 @@ class GracefulStop:
     def __exit__(self, *exc: Any) -> None:
         """Restore the previous handlers."""
         self._restore()
+
+
+class Session:
+    """One process's share of a resumable run: time bookkeeping and checkpoint calls.
+
+    Every resumable training loop does the same things around its own steps:
+    restore (or save step 0), keep wall and compile time accumulating across the
+    run's sessions, save after a step, and save-then-stop on SIGINT/SIGTERM. Use it
+    inside ``with Checkpointer(...) as ckpt, GracefulStop() as stop``. ``extra()``
+    adds experiment fields to each checkpoint's metadata.
+    """
+
+    def __init__(
+        self,
+        ckpt: Checkpointer,
+        stop: GracefulStop,
+        run: RunDir,
+        extra: Any = None,
+        *,
+        start: float | None = None,
+        compile_s: float = 0.0,
+    ):
+        self.ckpt, self.stop, self.run = ckpt, stop, run
+        self.extra = extra or dict
+        self.start = time.perf_counter() if start is None else start
+        self.compile_s = compile_s  # this session's compile time; add to it
+        self.prior_wall = self.prior_compile = 0.0  # earlier sessions of the run
+
+    def wall(self) -> float:
+        """Wall time of the whole run so far, earlier sessions included."""
+        return self.prior_wall + time.perf_counter() - self.start
+
+    def compile_time(self) -> float:
+        """Compile time of the whole run so far, earlier sessions included."""
+        return self.prior_compile + self.compile_s
+
+    def _metadata(self) -> dict[str, Any]:
+        return {"compile_time_s": self.compile_time(), **self.extra()}
+
+    def begin(
+        self, state: Any, *, resume: bool, force: bool, describe: Any, progress: Any
+    ) -> tuple[int, Any]:
+        """Restore the latest checkpoint (``resume``) or save ``state`` as step 0.
+
+        ``describe(step, state) -> str`` says in the progress message how far the
+        restored run had got. Returns ``(step, state)``.
+        """
+        if not resume:
+            self.ckpt.save(0, state, wall_time_s=0.0, extra=self._metadata(),
+                           force=True)
+            return 0, state
+        restored = self.ckpt.resume(state, force=force)
+        self.prior_wall = restored.metadata["wall_time_s"]
+        self.prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
+        progress.message(
+            f"neatq: resuming from checkpoint {restored.step} "
+            f"({describe(restored.step, restored.state)})"
+        )
+        return restored.step, restored.state
+
+    def save(self, step: int, state: Any, *, force: bool = False) -> bool:
+        """Checkpoint ``state`` as ``step`` if due (or ``force``)."""
+        return self.ckpt.save(step, state, wall_time_s=self.wall(),
+                              extra=self._metadata(), force=force)
+
+    def interrupt(self, step: int, state: Any, where: str) -> Interrupted:
+        """Save the last complete ``step`` and build the stop to raise."""
+        self.save(step, state, force=True)
+        return Interrupted(self.stop.signum, self.run.path, where)

@@ -19,6 +19,7 @@ from types import ModuleType
 from typing import Any
 
 from neatq_jax import config as C
+from neatq_jax.genome.params import NeatParams, field_docs
 
 TASKS: dict[str, str] = {
     "pendulum_qtable": "neatq_jax.experiments.pendulum_qtable",
@@ -69,3 +70,31 @@ def load(
     cfg = C.resolve(raw, module.SCHEMA)
     module.validate(cfg)
     return cfg, module
+
+
+FIXED_SIZES = ("n_inputs", "n_outputs")  # set by the task, not the config
+
+
+def neat_section(defaults: NeatParams) -> dict[str, C.Field]:
+    """A ``[neat]`` config section with one field per `NeatParams` field."""
+    docs = field_docs()
+    fields: dict[str, C.Field] = {}
+    for name, doc in docs.items():
+        if name in FIXED_SIZES:
+            continue
+        value = getattr(defaults, name)
+        if isinstance(value, int):
+            fields[name] = C.integer(value, doc, lo=0)
+        elif name.startswith("p_"):
+            fields[name] = C.probability(value, doc)
+        else:
+            fields[name] = C.real(value, doc, lo=0.0)
+    return fields
+
+
+def neat_params(section: dict[str, Any], n_inputs: int, n_outputs: int) -> NeatParams:
+    """`NeatParams` from a resolved ``[neat]`` section; bad values → ConfigError."""
+    try:
+        return NeatParams(n_inputs=n_inputs, n_outputs=n_outputs, **section)
+    except ValueError as err:
+        raise C.ConfigError(f"neat: {err}") from None

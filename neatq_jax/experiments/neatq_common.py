@@ -24,8 +24,8 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
-from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted
-from neatq_jax.experiments.xor import genome_from_json, genome_to_json
+from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted, Session
+from neatq_jax.genome.io import genome_from_json, genome_to_json
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
 
@@ -267,7 +267,6 @@ def train_neatq(
     if sharding is not None:
         progress.message(f"neatq: lanes sharded over {jax.device_count()} devices")
     start = time.perf_counter()
-    prior_wall = prior_compile = 0.0  # spent by earlier sessions of this run
     neat_state = G.init(k_init, neat)
     t0 = time.perf_counter()
     # Lowered (traced) now for the result's shapes, which the restore template
@@ -279,37 +278,22 @@ def train_neatq(
     compiled = None
     state = initial_state(neat_state, lowered.out_info)
 
-    def wall() -> float:
-        """Wall time of the whole run so far, earlier sessions included."""
-        return prior_wall + time.perf_counter() - start
-
-    def extra() -> dict[str, Any]:
-        """Experiment metadata stored with each checkpoint."""
-        return {
-            "compile_time_s": prior_compile + compile_s,
-            "solved_generation": int(state["solution"]["generation"]) or None,
-        }
-
     with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
-        if resume:
-            restored = ckpt.resume(state, force=force)
-            gen, state = restored.step, restored.state
-            prior_wall = restored.metadata["wall_time_s"]
-            prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
-            progress.message(
-                f"neatq: resuming from checkpoint {gen} "
-                f"({gen}/{generations} generations)"
-            )
-        else:
-            gen = 0
-            ckpt.save(0, state, wall_time_s=0.0, extra=extra(), force=True)
+        session = Session(
+            ckpt, stop, run, start=start, compile_s=compile_s,
+            extra=lambda: {
+                "solved_generation": int(state["solution"]["generation"]) or None
+            },
+        )  # fmt: skip
+        gen, state = session.begin(
+            state, resume=resume, force=force, progress=progress,
+            describe=lambda g, _: f"{g}/{generations} generations",
+        )  # fmt: skip
 
         def stop_here() -> Interrupted:
             """Save the last complete generation and build the stop to raise."""
-            ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=True)
-            return Interrupted(
-                stop.signum, run.path, f"after generation {gen}/{generations}"
-            )
+            where = f"after generation {gen}/{generations}"
+            return session.interrupt(gen, state, where)
 
         progress.start(generations, "generations")
         while gen < generations and not state["solution"]["generation"]:
@@ -319,7 +303,7 @@ def train_neatq(
             t0 = time.perf_counter()
             if compiled is None:
                 compiled = lowered.compile()
-                compile_s += time.perf_counter() - t0
+                session.compile_s += time.perf_counter() - t0
                 t0 = time.perf_counter()
             population = state["neat"].population
             gen_key = jax.random.fold_in(k_run, gen)
@@ -346,22 +330,21 @@ def train_neatq(
                 )
                 state = dict(state, neat=neat_state, totals=totals)
                 metrics = {k: v.item() for k, v in jax.device_get(m).items()}
-            record = _record(gen, res, metrics, seconds, wall())
+            record = _record(gen, res, metrics, seconds, session.wall())
             run.append_metrics(record)  # before the save: it records the length
             if stop.requested:
                 raise stop_here()
             solved = bool(res.solved)
             # A solved generation ends the run: always save it (the record).
-            ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=solved)
+            session.save(gen, state, force=solved)
             progress.update(
                 gen,
                 f"best {record['best_fitness']:7.3f}  "
                 f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s"
                 + ("  SOLVED" if solved else ""),
             )
-        ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=True)
-    wall_s = wall()
-    compile_s += prior_compile
+        session.save(gen, state, force=True)
+    wall_s, compile_s = session.wall(), session.compile_time()
     progress.finish()
     totals = {k: int(v) for k, v in state["totals"].items()}
     solution = state["solution"]

@@ -24,7 +24,7 @@ import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import qtable as Q
-from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted
+from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted, Session
 from neatq_jax.experiments import checkpoint_section, top_fields
 from neatq_jax.physics import pendulum as phys
 from neatq_jax.progress import Progress
@@ -223,31 +223,12 @@ def train(
     chunk = min(q["chunk_episodes"], total)
     state = initial_state(cfg)
     compiled: dict[int, Any] = {}
-    start = time.perf_counter()
-    prior_wall = prior_compile = 0.0  # spent by earlier sessions of this run
-    compile_s = 0.0
-
-    def wall() -> float:
-        """Wall time of the whole run so far, earlier sessions included."""
-        return prior_wall + time.perf_counter() - start
-
-    def extra() -> dict[str, Any]:
-        """Experiment metadata stored with each checkpoint."""
-        return {"compile_time_s": prior_compile + compile_s}
-
     with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
-        if resume:
-            restored = ckpt.resume(state, force=force)
-            step, state = restored.step, restored.state
-            prior_wall = restored.metadata["wall_time_s"]
-            prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
-            progress.message(
-                f"neatq: resuming from checkpoint {step} "
-                f"({int(state['episodes'])}/{total} episodes)"
-            )
-        else:
-            step = 0
-            ckpt.save(0, state, wall_time_s=0.0, extra=extra(), force=True)
+        session = Session(ckpt, stop, run)
+        step, state = session.begin(
+            state, resume=resume, force=force, progress=progress,
+            describe=lambda _, st: f"{int(st['episodes'])}/{total} episodes",
+        )  # fmt: skip
         learners = Q.Learners(state["tables"], state["keys"])
         done, env_steps = int(state["episodes"]), int(state["env_steps"])
 
@@ -262,9 +243,8 @@ def train(
 
         def stop_here() -> Interrupted:
             """Save the last complete chunk and build the stop to raise."""
-            ckpt.save(step, snapshot(), wall_time_s=wall(), extra=extra(), force=True)
-            return Interrupted(
-                stop.signum, run.path, f"after {done}/{total} episodes (chunk {step})"
+            return session.interrupt(
+                step, snapshot(), f"after {done}/{total} episodes (chunk {step})"
             )
 
         progress.start(total, "episodes")
@@ -277,7 +257,7 @@ def train(
                 compiled[n] = _train_chunk.lower(
                     learners, jnp.int32(done + 1), n, env, qp
                 ).compile()
-                compile_s += time.perf_counter() - t0
+                session.compile_s += time.perf_counter() - t0
                 t0 = time.perf_counter()
             learners, stats = compiled[n](learners, jnp.int32(done + 1))
             stats = jax.tree.map(np.asarray, stats)  # blocks until the chunk is done
@@ -293,20 +273,19 @@ def train(
                 "terminated_fraction": float(stats.terminated.mean()),
                 "env_steps": env_steps,
                 "env_steps_per_s": steps / chunk_s,
-                "wall_time_s": wall(),
+                "wall_time_s": session.wall(),
             }
             run.append_metrics(record)  # before the save: it records the length
             if stop.requested:
                 raise stop_here()
-            ckpt.save(step, snapshot(), wall_time_s=wall(), extra=extra())
+            session.save(step, snapshot())
             progress.update(
                 done,
                 f"return {record['mean_return']:8.2f}  "
                 f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s",
             )
-        ckpt.save(step, snapshot(), wall_time_s=wall(), extra=extra(), force=True)
-    train_s = wall()
-    compile_s += prior_compile
+        session.save(step, snapshot(), force=True)
+    train_s, compile_s = session.wall(), session.compile_time()
     progress.finish()
 
     tables = np.asarray(learners.tables)

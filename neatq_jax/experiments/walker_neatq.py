@@ -17,7 +17,13 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
-from neatq_jax.experiments import checkpoint_section, neatq_common, top_fields
+from neatq_jax.experiments import (
+    checkpoint_section,
+    neat_params,
+    neat_section,
+    neatq_common,
+    top_fields,
+)
 from neatq_jax.experiments.neatq_common import (
     Scoring,
     evaluate_run,
@@ -25,7 +31,6 @@ from neatq_jax.experiments.neatq_common import (
     quirks_section,
     train_neatq,
 )
-from neatq_jax.experiments.xor import neat_params, neat_section
 from neatq_jax.physics import walker as phys
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir

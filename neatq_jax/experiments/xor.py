@@ -27,42 +27,19 @@ import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import genome as G
-from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted
-from neatq_jax.experiments import checkpoint_section, top_fields
-from neatq_jax.genome.params import field_docs
+from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted, Session
+from neatq_jax.experiments import (
+    checkpoint_section,
+    neat_params,
+    neat_section,
+    top_fields,
+)
+from neatq_jax.genome.io import genome_from_json, genome_to_json
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
 
 XOR_INPUTS = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], np.float32)
 XOR_TARGETS = np.array([0, 1, 1, 0], np.float32)
-FIXED_SIZES = ("n_inputs", "n_outputs")  # set by the task, not the config
-
-
-def neat_section(defaults: G.NeatParams) -> dict[str, C.Field]:
-    """A ``[neat]`` config section with one field per `NeatParams` field."""
-    docs = field_docs()
-    fields: dict[str, C.Field] = {}
-    for name, doc in docs.items():
-        if name in FIXED_SIZES:
-            continue
-        value = getattr(defaults, name)
-        if isinstance(value, int):
-            fields[name] = C.integer(value, doc, lo=0)
-        elif name.startswith("p_"):
-            fields[name] = C.probability(value, doc)
-        else:
-            fields[name] = C.real(value, doc, lo=0.0)
-    return fields
-
-
-def neat_params(section: dict[str, Any], n_inputs: int, n_outputs: int) -> G.NeatParams:
-    """`NeatParams` from a resolved ``[neat]`` section; bad values → ConfigError."""
-    try:
-        return G.NeatParams(n_inputs=n_inputs, n_outputs=n_outputs, **section)
-    except ValueError as err:
-        raise C.ConfigError(f"neat: {err}") from None
-
-
 XOR_DEFAULTS = G.NeatParams(n_inputs=2, n_outputs=1, pop_size=150, n_max=24, c_max=64)
 
 SCHEMA = {
@@ -103,38 +80,6 @@ def xor_fitness(pop: G.Population, params: G.NeatParams) -> tuple[jax.Array, jax
     fitness = (4.0 - jnp.sum(jnp.abs(out - target), axis=-1)) ** 2
     solved = jnp.all(jnp.where(target > 0.5, out > 0.5, out < 0.5), axis=-1)
     return fitness, solved
-
-
-def genome_to_json(genome: G.Genome) -> dict[str, Any]:
-    """A single genome as plain lists (active nodes and used genes only)."""
-    g = jax.tree.map(np.asarray, genome)
-    nodes = np.flatnonzero(g.node_active)
-    genes = np.flatnonzero(g.conn_used)
-    return {
-        "nodes": [
-            {"id": int(g.node_id[s]), "kind": int(g.node_kind[s])} for s in nodes
-        ],
-        "genes": [
-            {
-                "innovation": int(g.conn_innov[c]),
-                "from": int(g.node_id[g.conn_src[c]]),
-                "to": int(g.node_id[g.conn_dst[c]]),
-                "weight": float(g.conn_weight[c]),
-                "enabled": bool(g.conn_enabled[c]),
-            }
-            for c in genes
-        ],
-    }
-
-
-def genome_from_json(data: dict[str, Any], params: G.NeatParams) -> G.Genome:
-    """Inverse of `genome_to_json`."""
-    hidden = [n["id"] for n in data["nodes"] if n["kind"] == G.KIND_HIDDEN]
-    genes = [
-        (g["innovation"], g["from"], g["to"], g["weight"], g["enabled"])
-        for g in data["genes"]
-    ]
-    return G.make_genome(params, hidden, genes)
 
 
 def _generation_record(gen: int, metrics: dict[str, Any], n_solved: int) -> dict:
@@ -220,40 +165,22 @@ def train(
     neat = state["neat"]
     jax.block_until_ready(G.tell(neat, _fitness(G.ask(neat), p)[0], None, p))
     compile_s = time.perf_counter() - t0
-    prior_wall = prior_compile = 0.0  # spent by earlier sessions of this run
-    start = time.perf_counter()
-
-    def wall() -> float:
-        """Wall time of the whole run so far, earlier sessions included."""
-        return prior_wall + time.perf_counter() - start
-
-    def extra() -> dict[str, Any]:
-        """Experiment metadata stored with each checkpoint."""
-        return {
-            "compile_time_s": prior_compile + compile_s,
-            "solved_generation": int(state["solution"]["generation"]) or None,
-        }
-
     with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
-        if resume:
-            restored = ckpt.resume(state, force=force)
-            gen, state = restored.step, restored.state
-            prior_wall = restored.metadata["wall_time_s"]
-            prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
-            progress.message(
-                f"neatq: resuming from checkpoint {gen} "
-                f"({gen}/{generations} generations)"
-            )
-        else:
-            gen = 0
-            ckpt.save(0, state, wall_time_s=0.0, extra=extra(), force=True)
+        session = Session(
+            ckpt, stop, run, compile_s=compile_s,
+            extra=lambda: {
+                "solved_generation": int(state["solution"]["generation"]) or None
+            },
+        )  # fmt: skip
+        gen, state = session.begin(
+            state, resume=resume, force=force, progress=progress,
+            describe=lambda g, _: f"{g}/{generations} generations",
+        )  # fmt: skip
 
         def stop_here() -> Interrupted:
             """Save the last complete generation and build the stop to raise."""
-            ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=True)
-            return Interrupted(
-                stop.signum, run.path, f"after generation {gen}/{generations}"
-            )
+            where = f"after generation {gen}/{generations}"
+            return session.interrupt(gen, state, where)
 
         progress.start(generations, "generations")
         while gen < generations and not int(state["solution"]["generation"]):
@@ -282,20 +209,19 @@ def train(
             run.append_metrics(  # before the save: it records the length
                 {
                     **_generation_record(gen, metrics, int(solved.sum())),
-                    "wall_time_s": wall(),
+                    "wall_time_s": session.wall(),
                 }
             )
             if stop.requested:
                 raise stop_here()
             # A solving generation ends the run: always save it (the record).
-            ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=solved.any())
+            session.save(gen, state, force=bool(solved.any()))
             progress.update(
                 gen,
                 f"best {metrics['best_fitness']:6.3f}  species {metrics['species']:3d}",
             )
-        ckpt.save(gen, state, wall_time_s=wall(), extra=extra(), force=True)
-    wall_s = wall()
-    compile_s += prior_compile
+        session.save(gen, state, force=True)
+    wall_s, compile_s = session.wall(), session.compile_time()
     progress.finish()
     solved = bool(state["solution"]["generation"])
     record = state["solution"] if solved else state["best"]
