@@ -25,6 +25,7 @@ from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
 from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted, Session
+from neatq_jax.experiments import neat_params
 from neatq_jax.genome.io import genome_from_json, genome_to_json
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
@@ -384,3 +385,28 @@ def train_neatq(
     )
     run.write_json("summary.json", summary)
     return summary
+
+
+class Experiment(NamedTuple):
+    """A NEAT+Q experiment module's ``train`` and ``evaluate``, from its task."""
+
+    make_task: Callable[[C.Config], NQ.Task]
+    n_inputs: int
+    n_outputs: int
+    scoring: Callable[[NQ.Task], Scoring]
+    thesis: dict[str, Any]
+
+    def neat_of(self, cfg: C.Config) -> G.NeatParams:
+        """The NEAT parameters of a resolved config."""
+        return neat_params(cfg["neat"], self.n_inputs, self.n_outputs)
+
+    def train(self, cfg: C.Config, run: RunDir, progress: Progress, *,
+              resume: bool = False, force: bool = False) -> dict[str, Any]:
+        """Run NEAT+Q on the task; write the run directory; return the summary."""
+        tk = self.make_task(cfg)
+        return train_neatq(cfg, run, progress, tk, self.neat_of(cfg),
+                           self.scoring(tk), self.thesis, resume=resume, force=force)
+
+    def evaluate(self, run: RunDir) -> dict[str, Any]:
+        """Re-run the greedy rollout of a run's saved ``solution.json``."""
+        return evaluate_run(run, self.make_task, self.neat_of, self.scoring)

@@ -26,14 +26,10 @@ from neatq_jax.experiments import (
 )
 from neatq_jax.experiments.neatq_common import (
     Scoring,
-    evaluate_run,
     neatq_section,
     quirks_section,
-    train_neatq,
 )
 from neatq_jax.physics import walker as phys
-from neatq_jax.progress import Progress
-from neatq_jax.rundir import RunDir
 from neatq_jax.tasks import walker as task
 
 THESIS = {
@@ -103,31 +99,9 @@ def scoring(tk: NQ.Task) -> Scoring:
     return Scoring(task.TRACE_FIELDS, tk.params.physics.dt, score)
 
 
-def neat_of(cfg: C.Config) -> G.NeatParams:
-    """The NEAT parameters of a resolved config."""
-    return neat_params(cfg["neat"], N_INPUTS, N_OUTPUTS)
-
-
 RESUMABLE = True  # train() takes resume=/force= (``neatq train --resume``)
 WALL_TIME_FIELDS = neatq_common.WALL_TIME_FIELDS  # named in summary.json
-
-
-def train(
-    cfg: C.Config,
-    run: RunDir,
-    progress: Progress,
-    *,
-    resume: bool = False,
-    force: bool = False,
-) -> dict[str, Any]:
-    """Run NEAT+Q on the walker; write the run directory; return the summary."""
-    tk = make_task(cfg)
-    return train_neatq(
-        cfg, run, progress, tk, neat_of(cfg), scoring(tk), THESIS,
-        resume=resume, force=force,
-    )  # fmt: skip
-
-
-def evaluate(run: RunDir) -> dict[str, Any]:
-    """Re-run the greedy 30 s rollout of a run's saved ``solution.json``."""
-    return evaluate_run(run, make_task, neat_of, scoring)
+EXPERIMENT = neatq_common.Experiment(make_task, N_INPUTS, N_OUTPUTS, scoring, THESIS)
+train = EXPERIMENT.train
+evaluate = EXPERIMENT.evaluate
+neat_of = EXPERIMENT.neat_of
