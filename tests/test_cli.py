@@ -184,3 +184,25 @@ def test_help_on_every_command(capsys):
             cli.main(argv)
         assert exc.value.code == 0
         assert "usage: neatq" in capsys.readouterr().out
+
+
+WALKER = ROOT / "configs" / "walker_neatq.toml"
+BAD_SETS = [
+    ("population 1", WALKER, "neat.pop_size=1", "neat.pop_size: must be >= 2"),
+    ("n_max too small", WALKER, "neat.n_max=10", "n_max=10 < inputs+bias+outputs=15"),
+    ("dt zero", WALKER, "walker.dt=0", "walker.dt: must be > 0.0"),
+    ("probability", WALKER, "neat.p_add_node=1.5", "neat.p_add_node"),
+    ("td rule", WALKER, "neatq.td_update=adam", "one of 'seed', 'autodiff'"),
+    ("episodes", WALKER, "neatq.episodes_per_individual=0", ">= 1"),
+    ("xor generations", ROOT / "configs/xor_neat.toml", "xor.generations=-3", ">= 1"),
+]
+
+
+@pytest.mark.parametrize("config,override,needle", [c[1:] for c in BAD_SETS],
+                         ids=[c[0] for c in BAD_SETS])
+def test_bad_values_in_every_experiment(tmp_path, capsys, config, override, needle):
+    out = tmp_path / "run"
+    assert cli.main(["train", str(config), "--set", override, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and needle in err, err
+    assert not out.exists()

@@ -73,6 +73,8 @@ def load(
 
 
 FIXED_SIZES = ("n_inputs", "n_outputs")  # set by the task, not the config
+# Lower bounds beyond >= 0; NeatParams checks the size relations (n_max, c_max).
+INT_MINIMUM = {"pop_size": 2, "n_max": 1, "c_max": 1, "s_max": 1}
 
 
 def neat_section(defaults: NeatParams) -> dict[str, C.Field]:
@@ -84,7 +86,7 @@ def neat_section(defaults: NeatParams) -> dict[str, C.Field]:
             continue
         value = getattr(defaults, name)
         if isinstance(value, int):
-            fields[name] = C.integer(value, doc, lo=0)
+            fields[name] = C.integer(value, doc, lo=INT_MINIMUM.get(name, 0))
         elif name.startswith("p_"):
             fields[name] = C.probability(value, doc)
         else:
