@@ -33,6 +33,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _resume import metrics as _metrics
+from _resume import metrics_lines as _lines
 
 from neatq_jax import experiments
 from neatq_jax import genome as G
@@ -56,19 +58,6 @@ WALKER = [
 ]
 OUTPUTS = ("summary.json", "solution.json", "trajectory.csv", "solving_episode.csv")
 WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s"}
-
-
-def _lines(run: Path) -> int:
-    """Lines in ``run``'s metrics.jsonl (0 before it exists)."""
-    try:
-        return (run / "metrics.jsonl").read_bytes().count(b"\n")
-    except FileNotFoundError:
-        return 0
-
-
-def _metrics(run: Path) -> list[dict]:
-    """The records of ``run``'s metrics.jsonl."""
-    return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
 
 
 def _saved(step: int) -> Callable[[Path], bool]:

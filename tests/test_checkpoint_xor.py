@@ -32,6 +32,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 import pytest
+from _resume import metrics as _metrics
+from _resume import metrics_lines as _lines
 
 from neatq_jax.checkpoint import checkpoint_steps
 from neatq_jax.experiments import xor
@@ -46,19 +48,6 @@ CONFIG = [
 ]
 OUTPUTS = ("summary.json", "solution.json")
 WALL = {"wall_time_s", "compile_time_s"}
-
-
-def _lines(run: Path) -> int:
-    """Lines in ``run``'s metrics.jsonl (0 before it exists)."""
-    try:
-        return (run / "metrics.jsonl").read_bytes().count(b"\n")
-    except FileNotFoundError:
-        return 0
-
-
-def _metrics(run: Path) -> list[dict]:
-    """The records of ``run``'s metrics.jsonl."""
-    return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
 
 
 class Stop(NamedTuple):
