@@ -98,7 +98,7 @@ def main() -> None:
                         help="the C++ listing's pendulum (m = 15, L = 1.5)")
     args = parser.parse_args()
     print_machine()
-    physics = Q.phys.PendulumParams(mass=15.0, length=1.5) if args.listing else None
+    physics = Q.physics_from_listing() if args.listing else None
     env = task.make_params(physics, variant="tabular")
     qp = Q.QParams()
     print(f"pendulum dt={env.dt:.7f}s, {env.max_steps} step slots per episode, "
