@@ -560,3 +560,28 @@ class Session:
         """Save the last complete ``step`` and build the stop to raise."""
         self.save(step, state, force=True)
         return Interrupted(self.stop.signum, self.run.path, where)
+
+    @classmethod
+    def for_generations(
+        cls, ckpt: Checkpointer, stop: GracefulStop, run: RunDir, solved: Any,
+        **kwargs: Any,
+    ) -> Session:
+        """A session of a generational (NEAT) loop; ``solved()`` → generation or 0.
+
+        Each checkpoint then records ``solved_generation`` in its metadata.
+        """
+        return cls(ckpt, stop, run,
+                   extra=lambda: {"solved_generation": int(solved()) or None},
+                   **kwargs)
+
+    def begin_generations(self, state: Any, generations: int, **kwargs: Any
+                          ) -> tuple[int, Any]:
+        """:meth:`begin` for a loop over ``generations`` generations."""
+        return self.begin(state, describe=lambda g, _: f"{g}/{generations} generations",
+                          **kwargs)
+
+    def stop_after_generation(self, gen: int, state: Any, generations: int
+                              ) -> Interrupted:
+        """:meth:`interrupt` after generation ``gen`` of ``generations``."""
+        return self.interrupt(gen, state, f"after generation {gen}/{generations}")
+

@@ -166,21 +166,17 @@ def train(
     jax.block_until_ready(G.tell(neat, _fitness(G.ask(neat), p)[0], None, p))
     compile_s = time.perf_counter() - t0
     with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
-        session = Session(
-            ckpt, stop, run, compile_s=compile_s,
-            extra=lambda: {
-                "solved_generation": int(state["solution"]["generation"]) or None
-            },
-        )  # fmt: skip
-        gen, state = session.begin(
-            state, resume=resume, force=force, progress=progress,
-            describe=lambda g, _: f"{g}/{generations} generations",
-        )  # fmt: skip
+        session = Session.for_generations(
+            ckpt, stop, run, lambda: state["solution"]["generation"],
+            compile_s=compile_s
+        )
+        gen, state = session.begin_generations(
+            state, generations, resume=resume, force=force, progress=progress
+        )
 
         def stop_here() -> Interrupted:
             """Save the last complete generation and build the stop to raise."""
-            where = f"after generation {gen}/{generations}"
-            return session.interrupt(gen, state, where)
+            return session.stop_after_generation(gen, state, generations)
 
         progress.start(generations, "generations")
         while gen < generations and not int(state["solution"]["generation"]):
