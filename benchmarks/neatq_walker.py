@@ -18,6 +18,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+# Before JAX starts: one XLA host device per core, so selection groups run in parallel.
+import neatq_jax._host_devices  # noqa: F401
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import print_machine  # noqa: E402
 

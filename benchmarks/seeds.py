@@ -19,6 +19,10 @@ import statistics
 from pathlib import Path
 from typing import Any
 
+# Before JAX starts: one XLA host device per core, so selection groups run in parallel.
+import neatq_jax._host_devices  # noqa: F401
+
+# isort: split
 from neatq_jax import experiments
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir

@@ -30,6 +30,10 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+# Before JAX starts: one XLA host device per core, so selection groups run in parallel.
+import neatq_jax._host_devices  # noqa: F401
+
+# isort: split
 import jax.numpy as jnp
 
 from neatq_jax import config as C

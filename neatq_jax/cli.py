@@ -14,7 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-from neatq_jax import __version__, experiments
+# _host_devices must load before JAX does: it sets XLA_FLAGS (one host device/core).
+from neatq_jax import __version__, _host_devices, experiments  # noqa: F401
 from neatq_jax import config as C
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir, dumps

@@ -32,6 +32,16 @@ An episode whose state, Q-values or weights become NaN or inf ends at once with
 return 0; its weights are not written back and it is counted. An episode that
 meets the task's success criterion stops the generation and returns its
 individual and learned weights.
+
+**Selection groups** (``groups = G``): the population splits into G contiguous
+groups of P / G individuals. Each group is a separate copy of the loop above
+with L / G lanes, its own episode budget, its own IE ranking (over its own
+members only) and its own stop at success; the reported solution is the first
+group's (lowest index) that succeeded. Groups exchange nothing during the
+generation, so they run in parallel over devices (``jax.shard_map`` over a
+``"groups"`` mesh axis, :func:`group_mesh`) with no per-step communication, and
+the result depends on G, never on the number of devices. The groups on one
+device run one after another.
 """
 
 from __future__ import annotations
@@ -51,6 +61,12 @@ from neatq_jax.genome.params import NeatParams
 TD_UPDATES = ("seed", "autodiff")
 SELECTIONS = ("interval_estimation", "uniform")
 UNSET = jnp.int32(-1)
+# Exploration noise is drawn for this many loop steps at once: on CPU each PRNG
+# call is a rolled threefry loop whose fixed cost rivals a whole lane step.
+NOISE_BLOCK = 64
+# The seed rule tracks a bound on each lane's largest |w| instead of scanning w
+# for NaN/inf every step; a bound past this counts as non-finite weights.
+WEIGHT_LIMIT = 1e37
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,12 +90,26 @@ class QParams:
     no_terminal_update: bool = False  # quirk: never update on the terminal step
     ie_seed_formula: bool = False  # quirk: last return + z·std(e)/√e_i
     fitness_last_episode: bool = False  # quirk: fitness is the last episode's return
+    groups: int = 1  # selection groups (see the module docstring)
 
     def num_lanes(self, pop_size: int) -> int:
-        """Lanes actually used: all individuals for uniform selection."""
+        """Lanes actually used, all groups together: P for uniform selection."""
         if self.selection == "uniform" or self.lanes <= 0:
             return pop_size
         return min(self.lanes, pop_size)
+
+    def check_groups(self, pop_size: int) -> None:
+        """Raise ValueError unless the groups split P and the lanes evenly."""
+        g = self.groups
+        if g < 1:
+            raise ValueError(f"groups must be at least 1, got {g}")
+        if pop_size % g:
+            raise ValueError(f"pop_size {pop_size} is not a multiple of groups {g}")
+        if self.num_lanes(pop_size) % g:
+            raise ValueError(
+                f"{self.num_lanes(pop_size)} lanes cannot be split evenly over "
+                f"{g} groups"
+            )
 
 
 class Task(NamedTuple):
@@ -133,19 +163,39 @@ def seed_update(
     output's self-weight set to 1; then Δw_ij = N · d_j · y_j (1 − y_j) · y_i on
     enabled links only. Returns the new ``w``; other entries are unchanged.
     """
+    return _seed_update(w, mask, y_old, out_slot, delta, num_hidden, learning_rate)[0]
+
+
+def _seed_update(
+    w: jax.Array,
+    mask: jax.Array,
+    y_old: jax.Array,
+    out_slot: jax.Array,
+    delta: jax.Array,
+    num_hidden: jax.Array,
+    learning_rate: float,
+) -> tuple[jax.Array, jax.Array]:
+    """:func:`seed_update`, plus ``[B]`` bounds on each lane's largest |Δw| (NaN if
+    the update is not finite), so callers can track finiteness without a pass
+    over ``w``."""
     b, n = w.shape[0], w.shape[-1]
     rows = jnp.arange(b)
-    d = jnp.zeros((b, n), w.dtype).at[rows, out_slot].set(delta)
-    w_prop = w.at[rows, out_slot, out_slot].set(1.0)
+    is_out = jnp.arange(n)[None, :] == out_slot[:, None]
+    d = jnp.where(is_out, delta[:, None], 0.0).astype(w.dtype)
+    # With w[out, out] read as 1; added as a correction so w is never copied.
+    self_fix = 1.0 - w[rows, out_slot, out_slot]
 
     def spread(i, d):
-        moved = jnp.einsum("bij,bj->bi", w_prop, d)
+        moved = jnp.einsum("bij,bj->bi", w, d)
+        moved = moved + jnp.where(is_out, (self_fix * d[rows, out_slot])[:, None], 0.0)
         return jnp.where((i <= num_hidden)[:, None], moved, d)
 
     # The loop is not vmapped, so its trip count is the batch's largest need.
     d = jax.lax.fori_loop(0, jnp.max(num_hidden) + 1, spread, d)
-    grad = y_old[:, :, None] * (d * y_old * (1.0 - y_old))[:, None, :]
-    return jnp.where(mask, w + learning_rate * grad, w)
+    g = d * y_old * (1.0 - y_old)
+    grad = y_old[:, :, None] * g[:, None, :]
+    bound = learning_rate * jnp.max(jnp.abs(y_old), -1) * jnp.max(jnp.abs(g), -1)
+    return jnp.where(mask, w + learning_rate * grad, w), bound
 
 
 def relax_unrolled(
@@ -234,6 +284,8 @@ class _Lanes(NamedTuple):
     env: Any  # [L, ...] task state
     obs: jax.Array  # [L, n_in]
     w: jax.Array  # [L, N, N]
+    mask: jax.Array  # [L, N, N] bool enabled links (loaded with the weights)
+    w_bound: jax.Array  # [L] upper bound on max |w| (seed rule; NaN once non-finite)
     pending: jax.Array  # [L] bool: a transition awaits its TD update
     pending_terminal: jax.Array  # [L] bool: that transition was terminal
     reward: jax.Array  # [L] its reward
@@ -281,23 +333,23 @@ class _Carry(NamedTuple):
     k: jax.Array  # int32 loop step
     counts: _Counts
     solution: _Solution
+    noise: jax.Array  # [NOISE_BLOCK, 2, L] uniforms: explore, random action
 
 
-def lane_sharding(n_lanes: int) -> jax.sharding.NamedSharding | None:
-    """Sharding of the lane axis over all devices, or None on one device.
+def group_mesh(groups: int) -> jax.sharding.Mesh | None:
+    """A 1-D ``"groups"`` mesh over the most devices that divide ``groups``, or
+    None when that is one device.
 
-    For several hosts, call ``jax.distributed.initialize()`` first: ``jax.devices()``
-    then lists every host's devices and the same mesh spans them all.
+    On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` gives N host
+    devices (the ``neatq`` command sets it to the core count). For several hosts,
+    call ``jax.distributed.initialize()`` first: ``jax.devices()`` then lists every
+    host's devices and the mesh spans them all.
     """
     devices = jax.devices()
-    if len(devices) == 1:
+    n = max(d for d in range(1, min(len(devices), groups) + 1) if groups % d == 0)
+    if n == 1:
         return None
-    if n_lanes % len(devices):
-        raise ValueError(
-            f"{n_lanes} lanes cannot be split evenly over {len(devices)} devices"
-        )
-    mesh = jax.sharding.Mesh(devices, ("lanes",))
-    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("lanes"))
+    return jax.sharding.Mesh(devices[:n], ("groups",))
 
 
 def run_generation(
@@ -306,25 +358,79 @@ def run_generation(
     task: Task,
     neat: NeatParams,
     qp: QParams,
-    sharding: jax.sharding.Sharding | None = None,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> GenerationResult:
     """Play one generation of NEAT+Q on ``pop`` ``[P]``; see the module docstring.
 
-    ``key`` is a typed PRNG key. Jit with ``task``, ``neat``, ``qp`` and
-    ``sharding`` static. With a ``sharding`` (see :func:`lane_sharding`) every
-    lane array is split over the devices along its lane axis; the result is the
-    same as on one device.
+    ``key`` is a typed PRNG key. Jit with ``task``, ``neat``, ``qp`` and ``mesh``
+    static. With ``qp.groups > 1`` the groups run one after another, and with a
+    ``mesh`` (see :func:`group_mesh`) they are split over its devices; the result
+    is the same either way.
     """
+    g, p_size = qp.groups, pop.node_kind.shape[0]
+    if g == 1:
+        return _run_group(pop, key, task, neat, qp, qp.num_lanes(p_size))
+    qp.check_groups(p_size)
+    lanes = qp.num_lanes(p_size) // g
+    grouped = jax.tree.map(lambda x: x.reshape(g, -1, *x.shape[1:]), pop)
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(g))
 
-    def constrain(lanes):
-        if sharding is None:
-            return lanes
-        return jax.tree.map(
-            lambda x: jax.lax.with_sharding_constraint(x, sharding), lanes
+    def local(pops: Population, ks: jax.Array) -> GenerationResult:
+        # One after another, not vmapped: each group's loop is then the same
+        # program on any number of devices (bit-identical results), and a lane's
+        # cost does not depend on how many lanes share a step.
+        return jax.lax.map(
+            lambda args: _run_group(*args[:2], task, neat, qp, lanes), (pops, ks)
         )
 
+    if mesh is not None:
+        spec = jax.sharding.PartitionSpec("groups")
+        # No collectives inside, so varying-manual-axes checks add nothing here.
+        local = jax.shard_map(
+            local, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False
+        )
+    return _merge_groups(local(grouped, keys))
+
+
+def _merge_groups(res: GenerationResult) -> GenerationResult:
+    """One result from per-group results ``[G, ...]``: the first solving group's
+    solution, summed counts, per-individual arrays in population order."""
+    g, size = res.fitness.shape
+    flat = lambda x: x.reshape(g * size, *x.shape[2:])  # noqa: E731
+    first = jnp.argmax(res.solved)
+    pick = lambda x: x[first]  # noqa: E731
+    solved = jnp.any(res.solved)
+    return GenerationResult(
+        fitness=flat(res.fitness),
+        episodes=flat(res.episodes),
+        mean_return=flat(res.mean_return),
+        weights=flat(res.weights),
+        env_steps=jnp.sum(res.env_steps),
+        lane_steps=jnp.sum(res.lane_steps),
+        episodes_done=jnp.sum(res.episodes_done),
+        nan_episodes=jnp.sum(res.nan_episodes),
+        solved=solved,
+        solved_individual=jnp.where(
+            solved, first * size + pick(res.solved_individual), UNSET
+        ),
+        solved_weights=pick(res.solved_weights),
+        solved_return=pick(res.solved_return),
+        solved_state=jax.tree.map(pick, res.solved_state),
+        solved_trace=pick(res.solved_trace),
+        solved_length=pick(res.solved_length),
+    )
+
+
+def _run_group(
+    pop: Population,
+    key: jax.Array,
+    task: Task,
+    neat: NeatParams,
+    qp: QParams,
+    n_lanes: int,
+) -> GenerationResult:
+    """One group's episode loop over ``pop`` ``[P_g]`` on ``n_lanes`` lanes."""
     p_size = pop.node_kind.shape[0]
-    n_lanes = qp.num_lanes(p_size)
     budget = qp.episodes_per_individual * p_size
     n_in, out0 = neat.n_inputs, neat.n_inputs + 1
     c = qp.output_scale
@@ -371,11 +477,14 @@ def run_generation(
             jax.random.split(key, n_lanes), task.params
         )
         sel = lambda a, b: _where_lanes(got, a, b)  # noqa: E731
+        w_start = indiv.w[safe]
         lanes = lanes._replace(
             ind=jnp.where(got, new_ind, lanes.ind),
             env=jax.tree.map(sel, env0, lanes.env),
             obs=sel(obs0, lanes.obs),
-            w=sel(indiv.w[safe], lanes.w),
+            w=sel(w_start, lanes.w),
+            mask=sel(mask_all[safe], lanes.mask),
+            w_bound=jnp.where(got, jnp.max(jnp.abs(w_start), (-2, -1)), lanes.w_bound),
             pending=lanes.pending & ~got,
             ret=jnp.where(got, 0.0, lanes.ret),
             length=jnp.where(got, 0, lanes.length),
@@ -413,8 +522,12 @@ def run_generation(
 
     def step(carry: _Carry) -> _Carry:
         lanes, indiv, started, k = carry.lanes, carry.indiv, carry.started, carry.k
-        key_k = jax.random.fold_in(key, k)
-        k_explore, k_action, k_reset = jax.random.split(key_k, 3)
+        noise = jax.lax.cond(
+            k % NOISE_BLOCK == 0,
+            lambda: draw_noise(k // NOISE_BLOCK),
+            lambda: carry.noise,
+        )
+        u_explore, u_action = noise[k % NOISE_BLOCK]
         active = lanes.ind >= 0
         safe = jnp.maximum(lanes.ind, 0)
 
@@ -431,16 +544,18 @@ def run_generation(
         do_update = active & lanes.pending & ~lanes.bad
         if qp.no_terminal_update:
             do_update = do_update & ~lanes.pending_terminal
+        w_bound = lanes.w_bound
         if qp.td_update == "seed":
-            w_upd = seed_update(
+            w_upd, step_bound = _seed_update(
                 lanes.w,
-                mask_all[safe],
+                lanes.mask,
                 lanes.y_old,
                 out0 + lanes.credited,
                 delta,
                 hidden_all[safe],
                 qp.learning_rate,
             )
+            w_bound = w_bound + jnp.where(do_update, step_bound, 0.0)
         else:
             w_upd = jax.vmap(
                 lambda w, m, kd, o, it, s, t, a: autodiff_update(
@@ -448,7 +563,7 @@ def run_generation(
                 )
             )(
                 lanes.w,
-                mask_all[safe],
+                lanes.mask,
                 kind_all[safe],
                 lanes.obs_old,
                 iters_all[safe],
@@ -457,12 +572,16 @@ def run_generation(
                 alpha,
             )
         w = _where_lanes(do_update, w_upd, lanes.w)
-        lanes = lanes._replace(w=w, pending=lanes.pending & ~do_update)
+        lanes = lanes._replace(
+            w=w, w_bound=w_bound, pending=lanes.pending & ~do_update
+        )
+        if qp.td_update == "seed":
+            weights_ok = w_bound < WEIGHT_LIMIT  # False for NaN too
+        else:
+            weights_ok = jnp.all(jnp.isfinite(w), (-2, -1))
 
         # 3. Act: lanes mid-episode take an ε-greedy environment step.
         acting = active & ~lanes.ended
-        u_explore = jax.random.uniform(k_explore, (n_lanes,))
-        u_action = jax.random.uniform(k_action, (n_lanes,))
         taken, greedy = jax.vmap(epsilon_greedy, (0, 0, 0, None))(
             q, u_explore, u_action, qp.epsilon
         )
@@ -473,7 +592,7 @@ def run_generation(
         finite = (
             jnp.all(jnp.isfinite(obs2), -1)
             & jnp.all(jnp.isfinite(q), -1)
-            & jnp.all(jnp.isfinite(w), (-2, -1))
+            & weights_ok
             & jnp.isfinite(reward)
         )
         bad = acting & ~finite
@@ -512,6 +631,7 @@ def run_generation(
             lanes, indiv, started = args
             lanes, indiv, fin, nans = finish_lanes(lanes, indiv, switching)
             new_ind = choose(indiv, lanes.ind < 0, started)
+            k_reset = jax.random.fold_in(key_resets, k)
             lanes, indiv, started = start_lanes(lanes, indiv, new_ind, k_reset, started)
             return lanes, indiv, started, fin, nans
 
@@ -530,7 +650,7 @@ def run_generation(
             episodes=counts.episodes + fin,
             nan_episodes=counts.nan_episodes + nans,
         )
-        return _Carry(constrain(lanes), indiv, started, k + 1, counts, solution)
+        return _Carry(lanes, indiv, started, k + 1, counts, solution, noise)
 
     def cond(carry: _Carry) -> jax.Array:
         busy = jnp.any(carry.lanes.ind >= 0) | (carry.started < budget)
@@ -548,6 +668,8 @@ def run_generation(
         env=jax.tree.map(lambda x: jnp.broadcast_to(x, (n_lanes, *x.shape)), env_proto),
         obs=jnp.zeros((n_lanes, n_in), jnp.float32),
         w=jnp.zeros((n_lanes, n_nodes, n_nodes), jnp.float32),
+        mask=jnp.zeros((n_lanes, n_nodes, n_nodes), jnp.bool_),
+        w_bound=zeros_l,
         pending=false_l,
         pending_terminal=false_l,
         reward=zeros_l,
@@ -569,7 +691,11 @@ def run_generation(
         last_ret=jnp.zeros((p_size,), jnp.float32),
         running=jnp.zeros((p_size,), jnp.bool_),
     )
-    k_first, key = jax.random.split(key)
+    k_first, key_resets, key_noise = jax.random.split(key, 3)
+
+    def draw_noise(block: jax.Array) -> jax.Array:
+        key_block = jax.random.fold_in(key_noise, block)
+        return jax.random.uniform(key_block, (NOISE_BLOCK, 2, n_lanes))
     everyone = jnp.ones((n_lanes,), jnp.bool_)
     lanes, indiv, started = start_lanes(
         lanes, indiv, choose(indiv, everyone, jnp.int32(0)), k_first, jnp.int32(0)
@@ -584,8 +710,9 @@ def run_generation(
         length=zero,
         trace=jnp.zeros(trace_shape, jnp.float32),
     )
-    carry = _Carry(constrain(lanes), indiv, started, zero,
-                   _Counts(zero, zero, zero, zero), solution)
+    carry = _Carry(lanes, indiv, started, zero,
+                   _Counts(zero, zero, zero, zero), solution,
+                   jnp.zeros((NOISE_BLOCK, 2, n_lanes), jnp.float32))
     out = jax.lax.while_loop(cond, step, carry)
     indiv, counts, sol = out.indiv, out.counts, out.solution
     e = jnp.maximum(indiv.episodes, 1).astype(jnp.float32)
@@ -613,18 +740,22 @@ def run_generation(
 
 def _record_solution(sol: _Solution, success: jax.Array, lanes: _Lanes) -> _Solution:
     """Keep the first lane whose episode met the success criterion ``[L]``."""
-    first = jnp.argmax(success)
-    now = jnp.any(success) & ~sol.found
-    pick = lambda new, old: jnp.where(now, new[first], old)  # noqa: E731
-    return _Solution(
-        found=sol.found | now,
-        individual=pick(lanes.ind, sol.individual),
-        weights=pick(lanes.w, sol.weights),
-        ret=pick(lanes.ret, sol.ret),
-        state=jax.tree.map(pick, lanes.env, sol.state),
-        length=pick(lanes.length, sol.length),
-        trace=pick(lanes.trace, sol.trace),
-    )
+
+    def record(sol: _Solution) -> _Solution:
+        first = jnp.argmax(success)
+        pick = lambda lane_array: lane_array[first]  # noqa: E731
+        return _Solution(
+            found=jnp.bool_(True),
+            individual=pick(lanes.ind),
+            weights=pick(lanes.w),
+            ret=pick(lanes.ret),
+            state=jax.tree.map(pick, lanes.env),
+            length=pick(lanes.length),
+            trace=pick(lanes.trace),
+        )
+
+    # A cond, not a select: a per-step select would copy the lanes' traces.
+    return jax.lax.cond(jnp.any(success) & ~sol.found, record, lambda s: s, sol)
 
 
 def _enabled_mask(genome: Population) -> jax.Array:

@@ -1,4 +1,7 @@
-"""Helper run by tests/test_neatq.py in a subprocess: one small generation to .npz."""
+"""Helper run by tests/test_neatq.py in a subprocess: one small generation to .npz.
+
+Two selection groups; with two devices each group runs on its own device.
+"""
 
 import sys
 
@@ -10,7 +13,9 @@ from neatq_jax import neatq as NQ
 from neatq_jax.tasks import pendulum as task
 
 neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=8, n_max=10, c_max=24)
-qp = NQ.QParams(selection="interval_estimation", lanes=4, episodes_per_individual=3)
+qp = NQ.QParams(
+    selection="interval_estimation", lanes=4, episodes_per_individual=3, groups=2
+)
 tk = NQ.Task(
     task.reset,
     task.step_env,
@@ -19,11 +24,13 @@ tk = NQ.Task(
     task.trace,
 )
 pop = G.init(jax.random.key(0), neat).population
+mesh = NQ.group_mesh(qp.groups)
 res = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4, 5))(
-    pop, jax.random.key(1), tk, neat, qp, NQ.lane_sharding(qp.num_lanes(8))
+    pop, jax.random.key(1), tk, neat, qp, mesh
 )
 np.savez(
     sys.argv[1],
     devices=jax.device_count(),
+    mesh_devices=0 if mesh is None else mesh.size,
     **{k: np.asarray(v) for k, v in res._asdict().items()},
 )

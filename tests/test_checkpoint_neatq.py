@@ -8,7 +8,7 @@ compilation cache (in .pytest_cache), so at most the two reference runs pay the
   killed with SIGKILL at a generation boundary, resumed, killed again in the
   middle of a generation and resumed to the end; another is stopped by SIGINT
   and resumed;
-- walker: 1.2 s episodes, so seed 0 solves in generation 4. Copies of the run
+- walker: 1.2 s episodes, so seed 4 solves in generation 4. Copies of the run
   are resumed with the checkpoints after generation 2 deleted (a kill then),
   and with the outputs of the finished run deleted.
 
@@ -55,6 +55,7 @@ WALKER = [
     *("--set", "neat.pop_size=16", "--set", "neatq.episodes_per_individual=2"),
     *("--set", "neatq.lanes=8", "--set", "neatq.generations=6"),
     *("--set", "walker.episode_seconds=1.2"),
+    *("--seed", "4"),  # solves in generation 4 (seeds 0-5 solve in -, 3, -, 5, 4, 4)
 ]
 OUTPUTS = ("summary.json", "solution.json", "trajectory.csv", "solving_episode.csv")
 WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s"}

@@ -1,6 +1,7 @@
 """The ``neatq`` CLI: a smoke run, the run directory, and clean errors on bad input."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -206,3 +207,21 @@ def test_bad_values_in_every_experiment(tmp_path, capsys, config, override, need
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and needle in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "value, rc, needle",
+    [("3", 0, "3"), ("abc", 2, "NEATQ_HOST_DEVICES must be a positive integer"),
+     ("0", 2, "got '0'")],
+)
+def test_cli_sets_host_devices_before_jax(value, rc, needle):
+    # The CLI gives JAX one host device per core (or NEATQ_HOST_DEVICES) so that
+    # selection groups run in parallel; a bad value is a one-line error.
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["NEATQ_HOST_DEVICES"] = value
+    code = "import neatq_jax.cli, jax; print(jax.device_count())"
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == rc
+    out = done.stdout if rc == 0 else done.stderr
+    assert needle in out and len(out.strip().splitlines()) == 1

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -172,7 +173,8 @@ def test_interval_estimation_favours_high_upper_bounds():
     assert episodes.sum() == 12 * 6 and episodes.min() >= 1
     # Every individual got its first pass; the extra episodes went to the best.
     mean = np.asarray(res.mean_return)
-    top = episodes >= np.median(episodes)
+    top = episodes > 1  # got more than the first pass
+    assert top.any() and not top.all()
     assert mean[top].mean() > mean[~top].mean()
     assert episodes.max() > 6
 
@@ -206,8 +208,40 @@ def test_two_devices_equal_one(tmp_path):
         )
         out[n] = np.load(path)
     assert int(out[1]["devices"]) == 1 and int(out[2]["devices"]) == 2
+    assert int(out[1]["mesh_devices"]) == 0 and int(out[2]["mesh_devices"]) == 2
+    assert int(out[1]["episodes"].sum()) == 8 * 3
     for field in NQ.GenerationResult._fields:
         np.testing.assert_array_equal(out[1][field], out[2][field], err_msg=field)
+
+
+def test_groups_select_within_themselves():
+    # Two IE groups of 6: each spends exactly its own budget on its own members.
+    qp = NQ.QParams(
+        selection="interval_estimation", lanes=4, episodes_per_individual=5, groups=2
+    )
+    neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=12, n_max=10, c_max=24)
+    env = task.make_params(variant="neatq", episode_seconds=2.0)
+    tk = NQ.Task(task.reset, task.step_env, env, 3, task.trace)
+    pop = G.init(jax.random.key(0), neat).population
+    res = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4))(
+        pop, jax.random.key(1), tk, neat, qp
+    )
+    episodes = np.asarray(res.episodes).reshape(2, 6)
+    np.testing.assert_array_equal(episodes.sum(1), [30, 30])
+    assert episodes.min() >= 1 and episodes.max() > 5
+    assert int(res.episodes_done) == 60
+    chex.assert_shape(res.weights, (12, 10, 10))
+
+
+@pytest.mark.parametrize(
+    "pop, lanes, groups, message",
+    [(12, 4, 5, "not a multiple of groups 5"), (12, 3, 2, "3 lanes cannot be split"),
+     (12, 4, 0, "at least 1")],
+)
+def test_bad_groups_are_refused(pop, lanes, groups, message):
+    qp = NQ.QParams(selection="interval_estimation", lanes=lanes, groups=groups)
+    with pytest.raises(ValueError, match=message):
+        qp.check_groups(pop)
 
 
 def test_no_retrace_across_generations():

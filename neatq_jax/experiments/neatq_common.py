@@ -42,7 +42,14 @@ def neatq_section(episodes_per_individual: int, lanes: int) -> dict[str, C.Field
         ),
         "selection": C.choice(QP.selection, NQ.SELECTIONS, "which individual plays"),
         "lanes": C.integer(
-            lanes, "concurrent episodes for IE (0: one per individual)", lo=0
+            lanes, "concurrent episodes for IE, all groups (0: one per individual)",
+            lo=0,
+        ),
+        "groups": C.integer(
+            QP.groups,
+            "selection groups: each plays its share of the population on its share "
+            "of the lanes, in parallel over devices",
+            lo=1,
         ),
         "ie_z": C.positive(QP.ie_z, "IE confidence multiplier z"),
         "epsilon": C.probability(QP.epsilon, "exploration probability"),
@@ -262,18 +269,21 @@ def train_neatq(
     key = jax.random.key(cfg["seed"])
     k_init, k_run = jax.random.split(key)
     try:
-        sharding = NQ.lane_sharding(qp.num_lanes(neat.pop_size))
+        qp.check_groups(neat.pop_size)
     except ValueError as err:
-        raise C.ConfigError(f"neatq.lanes: {err}") from None
-    if sharding is not None:
-        progress.message(f"neatq: lanes sharded over {jax.device_count()} devices")
+        raise C.ConfigError(f"neatq.groups: {err}") from None
+    mesh = NQ.group_mesh(qp.groups)
+    if mesh is not None:
+        progress.message(
+            f"neatq: {qp.groups} selection groups over {mesh.size} devices"
+        )
     start = time.perf_counter()
     neat_state = G.init(k_init, neat)
     t0 = time.perf_counter()
     # Lowered (traced) now for the result's shapes, which the restore template
     # needs; compiled only when a generation is to run.
     lowered = _run_generation.lower(
-        neat_state.population, jax.random.fold_in(k_run, 1), task, neat, qp, sharding
+        neat_state.population, jax.random.fold_in(k_run, 1), task, neat, qp, mesh
     )
     compile_s = time.perf_counter() - t0
     compiled = None
