@@ -10,12 +10,17 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
 
 # _host_devices must load before JAX does: it sets XLA_FLAGS (one host device/core).
 from neatq_jax import __version__, _host_devices, experiments  # noqa: F401
+
+# isort: split
+import jax
+
 from neatq_jax import config as C
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir, dumps
@@ -212,5 +217,39 @@ def main(argv: list[str] | None = None) -> int:
         return getattr(err, "exit_code", 130)
 
 
-if __name__ == "__main__":
+def enable_compilation_cache() -> str | None:
+    """Keep compiled programs between runs; returns the cache directory or None.
+
+    ``NEATQ_CACHE_DIR`` (default ``$XDG_CACHE_HOME/neatq_jax/xla``, i.e.
+    ``~/.cache/neatq_jax/xla``) holds JAX's persistent compilation cache, so a
+    second run of a config skips most of its ~10 s of compiling. An empty
+    ``NEATQ_CACHE_DIR`` turns it off; a ``JAX_COMPILATION_CACHE_DIR`` of the user's
+    own is left alone. An unwritable directory just means no cache.
+    """
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return os.environ["JAX_COMPILATION_CACHE_DIR"] or None
+    path = os.environ.get("NEATQ_CACHE_DIR")
+    if path is None:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(
+            os.path.expanduser("~"), ".cache"
+        )
+        path = os.path.join(base, "neatq_jax", "xla")
+    if not path:
+        return None
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return path
+
+
+def console_main() -> None:
+    """The ``neatq`` console script: :func:`main` with the compilation cache on."""
+    enable_compilation_cache()
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    console_main()

@@ -8,7 +8,8 @@ compilation cache (in .pytest_cache), so at most the two reference runs pay the
   killed with SIGKILL at a generation boundary, resumed, killed again in the
   middle of a generation and resumed to the end; another is stopped by SIGINT
   and resumed;
-- walker: 1.2 s episodes, so seed 4 solves in generation 4. Copies of the run
+- walker: 1.2 s episodes, so seed 2 solves in generation 3 (two selection
+  groups, on two host devices when the machine has two cores). Copies of the run
   are resumed with the checkpoints after generation 2 deleted (a kill then),
   and with the outputs of the finished run deleted.
 
@@ -55,7 +56,7 @@ WALKER = [
     *("--set", "neat.pop_size=16", "--set", "neatq.episodes_per_individual=2"),
     *("--set", "neatq.lanes=8", "--set", "neatq.generations=6"),
     *("--set", "walker.episode_seconds=1.2"),
-    *("--seed", "4"),  # solves in generation 4 (seeds 0-5 solve in -, 3, -, 5, 4, 4)
+    *("--seed", "2"),  # solves in generation 3 (seeds 0-5: 1, -, 3, -, 1, 3)
 ]
 OUTPUTS = ("summary.json", "solution.json", "trajectory.csv", "solving_episode.csv")
 WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s"}
@@ -265,7 +266,7 @@ def test_resume_of_a_solving_run_rewrites_its_solution(runs, name):
     reference = runs.base / "walker"
     summary = json.loads((reference / "summary.json").read_text())
     solved_in = summary["generation_solved"]
-    assert summary["solved"] and solved_in > WALKER_CUT  # 4 with this engine
+    assert summary["solved"] and solved_in > WALKER_CUT  # 3 with this engine
     assert checkpoint_steps(reference)[-1] == solved_in
     assert_same_run(runs.base / name, reference, solved_in)
     for output in OUTPUTS:

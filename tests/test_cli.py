@@ -225,3 +225,28 @@ def test_cli_sets_host_devices_before_jax(value, rc, needle):
     assert done.returncode == rc
     out = done.stdout if rc == 0 else done.stderr
     assert needle in out and len(out.strip().splitlines()) == 1
+
+
+def test_console_runs_keep_a_compilation_cache(tmp_path):
+    # `neatq` keeps compiled programs in NEATQ_CACHE_DIR, by default under
+    # XDG_CACHE_HOME; an empty NEATQ_CACHE_DIR turns the cache off.
+    base = {k: v for k, v in os.environ.items()
+            if k not in ("JAX_COMPILATION_CACHE_DIR", "NEATQ_CACHE_DIR")}
+    cases = [
+        ({"NEATQ_CACHE_DIR": str(tmp_path / "own")}, tmp_path / "own"),
+        ({"XDG_CACHE_HOME": str(tmp_path / "xdg")}, tmp_path / "xdg/neatq_jax/xla"),
+        ({"NEATQ_CACHE_DIR": "", "XDG_CACHE_HOME": str(tmp_path / "off")}, None),
+    ]
+    for i, (extra, cache) in enumerate(cases):
+        out = tmp_path / f"run{i}"
+        cmd = [sys.executable, "-m", "neatq_jax.cli", "train", str(SMOKE), "--out",
+               str(out), "--quiet", "--set", "qlearning.episodes=300",
+               "--set", "qlearning.chunk_episodes=300"]
+        done = subprocess.run(cmd, env={**base, **extra}, capture_output=True,
+                              text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        assert (out / "summary.json").is_file()
+        if cache is None:
+            assert not (tmp_path / "off").exists()
+        else:
+            assert any(cache.iterdir()), cache

@@ -314,7 +314,12 @@ def train_neatq(
                 t0 = time.perf_counter()
             population = state["neat"].population
             gen_key = jax.random.fold_in(k_run, gen)
-            res = jax.block_until_ready(compiled(population, gen_key))
+            # A compiled call takes its inputs only as laid out at compile time,
+            # and with selection groups on a mesh its results span the mesh; NEAT,
+            # checkpoints and scoring keep everything on the default device.
+            args = jax.device_put((population, gen_key), compiled.input_shardings[0])
+            res = jax.device_put(compiled(*args), jax.devices()[0])
+            res = jax.block_until_ready(res)
             seconds = time.perf_counter() - t0
             totals = _add_totals(state["totals"], res)
             if bool(res.solved):
