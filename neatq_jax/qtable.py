@@ -250,12 +250,22 @@ def train_learner(
     return _apply(table, pending), stats
 
 
+def learner_mesh(num_learners: int) -> jax.sharding.Mesh | None:
+    """A 1-D ``"learners"`` mesh over the most devices that divide R, or None
+    when that is one device (see :func:`train_chunk`)."""
+    devices = jax.devices()
+    n = max(d for d in range(1, min(len(devices), num_learners) + 1)
+            if num_learners % d == 0)
+    return None if n == 1 else jax.sharding.Mesh(devices[:n], ("learners",))
+
+
 def train_chunk(
     learners: Learners,
     first_episode: jax.Array,
     num_episodes: int,
     env: task.EnvParams,
     qp: QParams,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> tuple[Learners, EpisodeStats]:
     """Train all R learners on episodes ``first_episode ..``; stats ``[R, n]``.
 
@@ -263,14 +273,25 @@ def train_chunk(
     each learner's loop is scalar code that XLA fuses into a few kernels, while
     vmapping turns every table access into a generic gather/scatter that costs
     more than the R-fold batching saves (measured in ``benchmarks/qtable.py``).
-    Shard the learner axis over devices to use more cores.
+    With a ``mesh`` (:func:`learner_mesh`) each device runs its share of the
+    learners that way (``jax.shard_map``, no communication), so several cores
+    work at once; every learner's result is the same as on one device.
     """
 
-    def one(args):
-        table, key_data = args
-        return train_learner(table, key_data, first_episode, num_episodes, env, qp)
+    def local(tables, keys, first):
+        def one(args):
+            table, key_data = args
+            return train_learner(table, key_data, first, num_episodes, env, qp)
 
-    tables, stats = jax.lax.map(one, (learners.tables, learners.keys))
+        return jax.lax.map(one, (tables, keys))
+
+    if mesh is not None:
+        spec = jax.sharding.PartitionSpec("learners")
+        local = jax.shard_map(
+            local, mesh=mesh, in_specs=(spec, spec, jax.sharding.PartitionSpec()),
+            out_specs=(spec, spec), check_vma=False,
+        )
+    tables, stats = local(learners.tables, learners.keys, first_episode)
     return Learners(tables, learners.keys), stats
 
 

@@ -1,6 +1,11 @@
 """Tabular Q-learning: binning, the update rule, the quirks and learning itself."""
 
+import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -230,3 +235,30 @@ def test_rollout_metrics_on_a_known_trajectory():
     assert m["settling_time_s"] == pytest.approx(5.0)
     short = task.rollout_metrics(np.full(50, 3.1), np.zeros(50), dt)
     assert not short["success"]  # only 5 s
+
+
+def test_learners_split_over_two_devices_equal_one_device(tmp_path):
+    # `neatq` splits the learners over host devices (shard_map); each learner's
+    # table, metrics and trajectory must not depend on it.
+    smoke = Path(__file__).resolve().parents[1] / "configs" / "smoke_qtable.toml"
+    runs = {}
+    for n in (1, 2):
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        env["NEATQ_HOST_DEVICES"] = str(n)
+        out = tmp_path / f"dev{n}"
+        cmd = [sys.executable, "-m", "neatq_jax.cli", "train", str(smoke), "--out",
+               str(out)]
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 0, done.stderr
+        assert ("2 learners over 2 devices" in done.stderr) == (n == 2)
+        runs[n] = out
+    for name in ("qtable.npy", "trajectory.csv", "learner_keys.npy"):
+        assert (runs[1] / name).read_bytes() == (runs[2] / name).read_bytes(), name
+    wall = {"wall_time_s", "env_steps_per_s", "compile_time_s"}
+
+    def lines(run):
+        rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+        return [{k: v for k, v in r.items() if k not in wall} for r in rows]
+
+    assert lines(runs[1]) == lines(runs[2]) and len(lines(runs[1])) == 3

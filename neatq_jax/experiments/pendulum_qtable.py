@@ -108,7 +108,7 @@ def q_params(cfg: C.Config) -> Q.QParams:
 
 # Module-level jits with the (hashable) params static: repeated runs in one
 # process (tests, notebooks, resumes) reuse the compiled programs.
-_train_chunk = jax.jit(Q.train_chunk, static_argnums=(2, 3, 4))
+_train_chunk = jax.jit(Q.train_chunk, static_argnums=(2, 3, 4, 5))
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
@@ -223,6 +223,9 @@ def train(
     chunk = min(q["chunk_episodes"], total)
     state = initial_state(cfg)
     compiled: dict[int, Any] = {}
+    mesh = Q.learner_mesh(num_learners)  # learners split over the cores
+    if mesh is not None:
+        progress.message(f"neatq: {num_learners} learners over {mesh.size} devices")
     with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
         session = Session(ckpt, stop, run)
         step, state = session.begin(
@@ -254,12 +257,20 @@ def train(
             n = min(chunk, total - done)
             t0 = time.perf_counter()
             if n not in compiled:  # at most two shapes: the chunk and the remainder
+                # Lowered from shapes: restored arrays may sit on one device only.
+                shapes = jax.tree.map(
+                    lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), learners
+                )
                 compiled[n] = _train_chunk.lower(
-                    learners, jnp.int32(done + 1), n, env, qp
+                    shapes, jnp.int32(done + 1), n, env, qp, mesh
                 ).compile()
                 session.compile_s += time.perf_counter() - t0
                 t0 = time.perf_counter()
-            learners, stats = compiled[n](learners, jnp.int32(done + 1))
+            # Inputs as laid out at compile time; results back on one device.
+            args = jax.device_put(
+                (learners, jnp.int32(done + 1)), compiled[n].input_shardings[0]
+            )
+            learners, stats = jax.device_put(compiled[n](*args), jax.devices()[0])
             stats = jax.tree.map(np.asarray, stats)  # blocks until the chunk is done
             chunk_s = time.perf_counter() - t0
             done += n
