@@ -2,12 +2,14 @@
 
     python benchmarks/qtable.py              # R = 1, 8, 32, 128 and the 1M-episode run
     python benchmarks/qtable.py --skip-full     # throughput table only
-    XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/qtable.py
+    NEATQ_HOST_DEVICES=1 python benchmarks/qtable.py   # all learners on one core
 
 Step slots are what the compiled loop executes (every episode takes
 ``steps_per_episode`` slots; a terminated episode idles through the rest), useful
-steps are the ones an episode really took. With several devices the learner axis
-is sharded over them (``jax.sharding``), one learner loop per device.
+steps are the ones an episode really took. The script starts JAX with one host
+device per core, as ``neatq`` does, and splits the learners over them as
+``neatq train`` does (``qtable.train_chunk`` with ``qtable.learner_mesh``): each
+device runs its share of the learners one after another, with no communication.
 """
 
 from __future__ import annotations
@@ -17,10 +19,13 @@ import sys
 import time
 from pathlib import Path
 
+# Before JAX starts: one XLA host device per core, as the `neatq` command does.
+import neatq_jax._host_devices  # noqa: F401
+
+# isort: split
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import print_machine  # noqa: E402
@@ -31,21 +36,14 @@ from neatq_jax.tasks import pendulum as task  # noqa: E402
 THESIS_CPP_S = 300.0
 
 
-def _sharded_chunk(num_episodes: int, env, qp):
-    """A jitted chunk whose learner axis is sharded over all devices."""
-    mesh = Mesh(np.array(jax.devices()), ("learners",))
-    spec = NamedSharding(mesh, PartitionSpec("learners"))
-    fn = jax.jit(lambda ls, e: Q.train_chunk(ls, e, num_episodes, env, qp),
-                 in_shardings=(spec, None), out_shardings=(spec, spec))
-    return fn, spec
-
-
 def throughput(num_learners: int, episodes: int, env, qp) -> dict[str, float]:
     """Time ``episodes`` episodes for each of ``num_learners`` learners."""
-    fn, spec = _sharded_chunk(episodes, env, qp)
-    learners = jax.device_put(Q.init_learners(jax.random.key(0), num_learners), spec)
+    mesh = Q.learner_mesh(num_learners)
+    fn = jax.jit(lambda ls, e: Q.train_chunk(ls, e, episodes, env, qp, mesh))
+    learners = Q.init_learners(jax.random.key(0), num_learners)
     t0 = time.perf_counter()
     compiled = fn.lower(learners, jnp.int32(1)).compile()
+    learners = jax.device_put(learners, compiled.input_shardings[0][0])
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(learners, jnp.int32(1)))  # warm
     t0 = time.perf_counter()

@@ -152,7 +152,7 @@ def seed_update(
     delta: jax.Array,
     num_hidden: jax.Array,
     learning_rate: float,
-) -> jax.Array:
+) -> tuple[jax.Array, jax.Array]:
     """The thesis' backprop rule (listing ``backpropagation``, eqs 2.9–2.12), batched.
 
     Shapes, with a leading batch ``[B]`` on every argument: ``w [B, N, N]``
@@ -161,23 +161,10 @@ def seed_update(
     ``delta [B]`` = α (target / c − y_a), ``num_hidden [B]`` hidden nodes. The
     error spreads backwards ``num_hidden + 1`` times through ``w`` with the
     output's self-weight set to 1; then Δw_ij = N · d_j · y_j (1 − y_j) · y_i on
-    enabled links only. Returns the new ``w``; other entries are unchanged.
+    enabled links only. Returns the new ``w`` (other entries unchanged) and
+    ``[B]`` bounds on each lane's largest |Δw| (NaN if the update is not finite),
+    so the engine tracks finiteness without a pass over ``w``.
     """
-    return _seed_update(w, mask, y_old, out_slot, delta, num_hidden, learning_rate)[0]
-
-
-def _seed_update(
-    w: jax.Array,
-    mask: jax.Array,
-    y_old: jax.Array,
-    out_slot: jax.Array,
-    delta: jax.Array,
-    num_hidden: jax.Array,
-    learning_rate: float,
-) -> tuple[jax.Array, jax.Array]:
-    """:func:`seed_update`, plus ``[B]`` bounds on each lane's largest |Δw| (NaN if
-    the update is not finite), so callers can track finiteness without a pass
-    over ``w``."""
     b, n = w.shape[0], w.shape[-1]
     rows = jnp.arange(b)
     is_out = jnp.arange(n)[None, :] == out_slot[:, None]
@@ -546,7 +533,7 @@ def _run_group(
             do_update = do_update & ~lanes.pending_terminal
         w_bound = lanes.w_bound
         if qp.td_update == "seed":
-            w_upd, step_bound = _seed_update(
+            w_upd, step_bound = seed_update(
                 lanes.w,
                 lanes.mask,
                 lanes.y_old,

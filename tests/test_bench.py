@@ -121,7 +121,7 @@ def test_numpy_peer_forward_and_backprop_match_the_engine():
             jnp.asarray(w)[None], jnp.asarray(mask)[None], y_jax[None],
             jnp.asarray([slot]), jnp.asarray([delta]), jnp.asarray([1], jnp.int32),
             peer.LR,
-        )[0]  # fmt: skip
+        )[0][0]  # fmt: skip
     np.testing.assert_allclose(y_peer, np.asarray(y_jax), atol=1e-12)
     np.testing.assert_allclose(w_peer, np.asarray(w_jax), atol=1e-12)
     assert not np.allclose(w_peer, w)  # the update did something

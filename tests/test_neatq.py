@@ -39,7 +39,7 @@ def test_seed_rule_matches_hand_computation():
     mask = NQ._enabled_mask(genome)
     y_old = jnp.asarray([0.3, -0.6, 1.0, 0.7, 0.55, 0.4, 0.0, 0.0], jnp.float32)
     delta, lr, out = 0.05, 0.002, 3
-    new = NQ.seed_update(
+    new, bound = NQ.seed_update(
         w[None],
         mask[None],
         y_old[None],
@@ -47,7 +47,11 @@ def test_seed_rule_matches_hand_computation():
         jnp.array([delta], jnp.float32),
         jnp.array([1]),
         lr,
-    )[0]
+    )
+    new = new[0]
+    # The finiteness bound the engine tracks really bounds the change.
+    change = float(jnp.max(jnp.abs(new - w)))
+    assert 0.0 < change <= float(bound[0]) * (1 + 1e-6)
     # By hand, as the listing's loops do it.
     wn = np.asarray(w, np.float64)
     y = np.asarray(y_old, np.float64)
