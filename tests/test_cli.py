@@ -196,6 +196,10 @@ BAD_SETS = [
     ("td rule", WALKER, "neatq.td_update=adam", "one of 'seed', 'autodiff'"),
     ("episodes", WALKER, "neatq.episodes_per_individual=0", ">= 1"),
     ("xor generations", ROOT / "configs/xor_neat.toml", "xor.generations=-3", ">= 1"),
+    ("groups vs lanes", WALKER, "neatq.lanes=99", "99 lanes cannot be split evenly"),
+    ("groups vs pop", ROOT / "configs/pendulum_neatq.toml", "neatq.groups=3",
+     "pop_size 1000 is not a multiple of groups 3"),
+    ("groups zero", WALKER, "neatq.groups=0", "neatq.groups: must be >= 1"),
 ]
 
 

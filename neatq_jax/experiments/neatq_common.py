@@ -90,6 +90,14 @@ def q_params(cfg: C.Config) -> NQ.QParams:
     return NQ.QParams(**section, **cfg["quirks"])
 
 
+def validate_groups(cfg: C.Config) -> None:
+    """Refuse selection groups that do not split the population and lanes evenly."""
+    try:
+        q_params(cfg).check_groups(cfg["neat"]["pop_size"])
+    except ValueError as err:
+        raise C.ConfigError(f"neatq.groups: {err}") from None
+
+
 def _record(
     gen: int,
     res: NQ.GenerationResult,
@@ -268,10 +276,7 @@ def train_neatq(
     generations = cfg["neatq"]["generations"]
     key = jax.random.key(cfg["seed"])
     k_init, k_run = jax.random.split(key)
-    try:
-        qp.check_groups(neat.pop_size)
-    except ValueError as err:
-        raise C.ConfigError(f"neatq.groups: {err}") from None
+    validate_groups(cfg)
     mesh = NQ.group_mesh(qp.groups)
     if mesh is not None:
         progress.message(

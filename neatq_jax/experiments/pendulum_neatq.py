@@ -62,6 +62,7 @@ def validate(cfg: C.Config) -> None:
     """Cross-field checks of the pendulum and the NEAT sizes."""
     validate_pendulum(cfg)
     neat_params(cfg["neat"], N_INPUTS, N_OUTPUTS)
+    neatq_common.validate_groups(cfg)
 
 
 def make_task(cfg: C.Config) -> NQ.Task:

@@ -73,6 +73,7 @@ SCHEMA = {
 def validate(cfg: C.Config) -> None:
     """Cross-field checks: NEAT sizes and an episode of at least one step."""
     neat_params(cfg["neat"], N_INPUTS, N_OUTPUTS)
+    neatq_common.validate_groups(cfg)
     w = cfg["walker"]
     if w["episode_seconds"] < w["dt"]:
         raise C.ConfigError("walker.episode_seconds: must be at least walker.dt")
