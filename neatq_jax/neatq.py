@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from neatq_jax.devices import split_mesh
 from neatq_jax.genome import network as net
 from neatq_jax.genome.layout import KIND_HIDDEN, Population
 from neatq_jax.genome.params import NeatParams
@@ -324,19 +325,9 @@ class _Carry(NamedTuple):
 
 
 def group_mesh(groups: int) -> jax.sharding.Mesh | None:
-    """A 1-D ``"groups"`` mesh over the most devices that divide ``groups``, or
-    None when that is one device.
-
-    On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` gives N host
-    devices (the ``neatq`` command sets it to the core count). For several hosts,
-    call ``jax.distributed.initialize()`` first: ``jax.devices()`` then lists every
-    host's devices and the mesh spans them all.
-    """
-    devices = jax.devices()
-    n = max(d for d in range(1, min(len(devices), groups) + 1) if groups % d == 0)
-    if n == 1:
-        return None
-    return jax.sharding.Mesh(devices[:n], ("groups",))
+    """The ``"groups"`` mesh for ``groups`` selection groups, or None on one device
+    (see :func:`neatq_jax.devices.split_mesh`)."""
+    return split_mesh(groups, "groups")
 
 
 def run_generation(

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from neatq_jax.devices import split_mesh
 from neatq_jax.physics import pendulum as phys
 from neatq_jax.tasks import pendulum as task
 
@@ -251,12 +252,9 @@ def train_learner(
 
 
 def learner_mesh(num_learners: int) -> jax.sharding.Mesh | None:
-    """A 1-D ``"learners"`` mesh over the most devices that divide R, or None
-    when that is one device (see :func:`train_chunk`)."""
-    devices = jax.devices()
-    n = max(d for d in range(1, min(len(devices), num_learners) + 1)
-            if num_learners % d == 0)
-    return None if n == 1 else jax.sharding.Mesh(devices[:n], ("learners",))
+    """The ``"learners"`` mesh for R learners, or None on one device (see
+    :func:`train_chunk` and :func:`neatq_jax.devices.split_mesh`)."""
+    return split_mesh(num_learners, "learners")
 
 
 def train_chunk(

@@ -25,6 +25,7 @@ from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
 from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted, Session
+from neatq_jax.devices import call_placed
 from neatq_jax.experiments import neat_params
 from neatq_jax.genome.io import genome_from_json, genome_to_json
 from neatq_jax.progress import Progress
@@ -319,12 +320,7 @@ def train_neatq(
                 t0 = time.perf_counter()
             population = state["neat"].population
             gen_key = jax.random.fold_in(k_run, gen)
-            # A compiled call takes its inputs only as laid out at compile time,
-            # and with selection groups on a mesh its results span the mesh; NEAT,
-            # checkpoints and scoring keep everything on the default device.
-            args = jax.device_put((population, gen_key), compiled.input_shardings[0])
-            res = jax.device_put(compiled(*args), jax.devices()[0])
-            res = jax.block_until_ready(res)
+            res = jax.block_until_ready(call_placed(compiled, population, gen_key))
             seconds = time.perf_counter() - t0
             totals = _add_totals(state["totals"], res)
             if bool(res.solved):

@@ -25,6 +25,7 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import qtable as Q
 from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted, Session
+from neatq_jax.devices import call_placed
 from neatq_jax.experiments import checkpoint_section, top_fields
 from neatq_jax.physics import pendulum as phys
 from neatq_jax.progress import Progress
@@ -266,11 +267,7 @@ def train(
                 ).compile()
                 session.compile_s += time.perf_counter() - t0
                 t0 = time.perf_counter()
-            # Inputs as laid out at compile time; results back on one device.
-            args = jax.device_put(
-                (learners, jnp.int32(done + 1)), compiled[n].input_shardings[0]
-            )
-            learners, stats = jax.device_put(compiled[n](*args), jax.devices()[0])
+            learners, stats = call_placed(compiled[n], learners, jnp.int32(done + 1))
             stats = jax.tree.map(np.asarray, stats)  # blocks until the chunk is done
             chunk_s = time.perf_counter() - t0
             done += n

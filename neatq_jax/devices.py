@@ -1,0 +1,37 @@
+"""Splitting independent loops over devices: the mesh, and calls placed on it.
+
+NEAT+Q selection groups and tabular learners are independent loops; each is
+split over the devices of a 1-D mesh with ``jax.shard_map`` and no communication.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+
+
+def split_mesh(count: int, axis: str) -> jax.sharding.Mesh | None:
+    """A 1-D mesh named ``axis`` over the most devices that divide ``count``, or
+    None when that is one device.
+
+    On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` gives N host
+    devices (the ``neatq`` command sets it to the core count). For several hosts,
+    call ``jax.distributed.initialize()`` first: ``jax.devices()`` then lists every
+    host's devices and the mesh spans them all.
+    """
+    devices = jax.devices()
+    n = max(d for d in range(1, min(len(devices), count) + 1) if count % d == 0)
+    return None if n == 1 else jax.sharding.Mesh(devices[:n], (axis,))
+
+
+def call_placed(compiled: Any, *args: Any) -> Any:
+    """Run an AOT-``compiled`` call with ``args`` moved to the layout it was compiled
+    for; its results come back on the default device.
+
+    A compiled call accepts its inputs only in that layout, and its results span
+    the mesh; the code around it (NEAT, checkpoints, scoring) keeps everything on
+    one device. On a CPU the moves are copies between host devices.
+    """
+    placed = jax.device_put(args, compiled.input_shardings[0])
+    return jax.device_put(compiled(*placed), jax.devices()[0])
