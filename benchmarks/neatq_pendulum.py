@@ -30,6 +30,7 @@ from _machine import print_machine  # noqa: E402
 
 from neatq_jax import genome as G  # noqa: E402
 from neatq_jax import neatq as NQ  # noqa: E402
+from neatq_jax.devices import call_placed  # noqa: E402
 from neatq_jax.tasks import pendulum as task  # noqa: E402
 
 THESIS_MATLAB_S = 40 * 60.0
@@ -38,13 +39,15 @@ THESIS_MATLAB_S = 40 * 60.0
 def time_generation(neat: G.NeatParams, qp: NQ.QParams, tk: NQ.Task) -> dict:
     """Compile and time one generation of NEAT+Q on a fresh population."""
     pop = G.init(jax.random.key(0), neat).population
-    fn = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4, 5))
+    fn = jax.jit(NQ.run_groups, static_argnums=(2, 3, 4, 5))
+    merge = jax.jit(NQ.merge_groups)
     t0 = time.perf_counter()
     mesh = NQ.group_mesh(qp.groups)
     compiled = fn.lower(pop, jax.random.key(1), tk, neat, qp, mesh).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = jax.block_until_ready(compiled(pop, jax.random.key(2)))
+    # As the trainer runs it: the groups, then their merge on one device.
+    res = jax.block_until_ready(merge(call_placed(compiled, pop, jax.random.key(2))))
     run_s = time.perf_counter() - t0
     return {
         "compile_s": compile_s,

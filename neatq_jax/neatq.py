@@ -341,17 +341,38 @@ def run_generation(
     """Play one generation of NEAT+Q on ``pop`` ``[P]``; see the module docstring.
 
     ``key`` is a typed PRNG key. Jit with ``task``, ``neat``, ``qp`` and ``mesh``
-    static. With ``qp.groups > 1`` the groups run one after another, and with a
-    ``mesh`` (see :func:`group_mesh`) they are split over its devices; the result
-    is the same either way.
+    static. This is :func:`merge_groups` of :func:`run_groups`, in one program;
+    with a ``mesh`` that program gathers the groups' results across devices, so a
+    driver that splits groups over devices should run the two separately (see
+    :func:`run_groups`).
+    """
+    return merge_groups(run_groups(pop, key, task, neat, qp, mesh))
+
+
+def run_groups(
+    pop: Population,
+    key: jax.Array,
+    task: Task,
+    neat: NeatParams,
+    qp: QParams,
+    mesh: jax.sharding.Mesh | None = None,
+) -> GenerationResult:
+    """Play one generation on ``pop`` ``[P]``; every field gets a leading ``[G]``.
+
+    The ``qp.groups`` selection groups run one after another, or with a ``mesh``
+    (see :func:`group_mesh`) split over its devices; the result is the same either
+    way. The program has no collectives, so a group that finishes early never
+    waits on another: move the result to one device, then :func:`merge_groups`.
     """
     g, p_size = qp.groups, pop.node_kind.shape[0]
-    if g == 1:
-        return _run_group(pop, key, task, neat, qp, qp.num_lanes(p_size))
     qp.check_groups(p_size)
     lanes = qp.num_lanes(p_size) // g
     grouped = jax.tree.map(lambda x: x.reshape(g, -1, *x.shape[1:]), pop)
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(g))
+    keys = (
+        key[None]  # one group: the same stream as an ungrouped loop
+        if g == 1
+        else jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(g))
+    )
 
     def local(pops: Population, ks: jax.Array) -> GenerationResult:
         # One after another, not vmapped: each group's loop is then the same
@@ -367,12 +388,13 @@ def run_generation(
         local = jax.shard_map(
             local, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False
         )
-    return _merge_groups(local(grouped, keys))
+    return local(grouped, keys)
 
 
-def _merge_groups(res: GenerationResult) -> GenerationResult:
-    """One result from per-group results ``[G, ...]``: the first solving group's
-    solution, summed counts, per-individual arrays in population order."""
+def merge_groups(res: GenerationResult) -> GenerationResult:
+    """One result from :func:`run_groups`' ``[G, ...]``: the first solving group's
+    solution, summed counts, per-individual arrays ``[P, ...]`` in population
+    order."""
     g, size = res.fitness.shape
     flat = lambda x: x.reshape(g * size, *x.shape[2:])  # noqa: E731
     first = jnp.argmax(res.solved)

@@ -213,6 +213,8 @@ def test_two_devices_equal_one(tmp_path):
         out[n] = np.load(path)
     assert int(out[1]["devices"]) == 1 and int(out[2]["devices"]) == 2
     assert int(out[1]["mesh_devices"]) == 0 and int(out[2]["mesh_devices"]) == 2
+    # A group that finishes early must not wait in a collective for the others.
+    assert int(out[2]["collectives"]) == 0
     assert int(out[1]["episodes"].sum()) == 8 * 3
     for field in NQ.GenerationResult._fields:
         np.testing.assert_array_equal(out[1][field], out[2][field], err_msg=field)

@@ -1,8 +1,9 @@
 """The NEAT+Q generation loop shared by the pendulum and walker experiments.
 
-Each generation is one compiled :func:`neatq_jax.neatq.run_generation` call (all
-episodes, all lanes, TD learning included), then the learned weights are written
-back (Lamarckian) and NEAT reproduces. ``metrics.jsonl`` gets one line per
+Each generation is one compiled :func:`neatq_jax.neatq.run_groups` call (all
+episodes, all lanes, TD learning included; the selection groups split over the
+devices), merged on one device; then the learned weights are written back
+(Lamarckian) and NEAT reproduces. ``metrics.jsonl`` gets one line per
 generation; the solving episode's network goes to ``solution.json``.
 
 The trainer state (:func:`initial_state`: the whole NEAT state, the run totals
@@ -192,7 +193,10 @@ def evaluate_run(
 
 # Module-level jits with the (hashable) params static: repeated runs in one
 # process (tests, notebooks, resumes) reuse the compiled programs.
-_run_generation = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4, 5))
+_run_groups = jax.jit(NQ.run_groups, static_argnums=(2, 3, 4, 5))
+# Merged on one device, apart from the groups' program: merged inside it, a group
+# that finished early would wait in a cross-device collective for the others.
+_merge_groups = jax.jit(NQ.merge_groups)
 _inherit = jax.jit(NQ.inherit, static_argnums=2)
 
 # Fields of summary.json and of each metrics.jsonl line that measure time; all
@@ -288,12 +292,14 @@ def train_neatq(
     t0 = time.perf_counter()
     # Lowered (traced) now for the result's shapes, which the restore template
     # needs; compiled only when a generation is to run.
-    lowered = _run_generation.lower(
+    lowered = _run_groups.lower(
         neat_state.population, jax.random.fold_in(k_run, 1), task, neat, qp, mesh
     )
     compile_s = time.perf_counter() - t0
     compiled = None
-    state = initial_state(neat_state, lowered.out_info)
+    state = initial_state(
+        neat_state, jax.eval_shape(NQ.merge_groups, lowered.out_info)
+    )
 
     with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
         session = Session.for_generations(
@@ -320,7 +326,9 @@ def train_neatq(
                 t0 = time.perf_counter()
             population = state["neat"].population
             gen_key = jax.random.fold_in(k_run, gen)
-            res = jax.block_until_ready(call_placed(compiled, population, gen_key))
+            res = jax.block_until_ready(
+                _merge_groups(call_placed(compiled, population, gen_key))
+            )
             seconds = time.perf_counter() - t0
             totals = _add_totals(state["totals"], res)
             if bool(res.solved):
