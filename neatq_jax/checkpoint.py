@@ -51,7 +51,7 @@ import orbax.checkpoint as ocp
 
 from neatq_jax import __version__
 from neatq_jax import config as C
-from neatq_jax.rundir import SKIPPED_CHECKPOINTS, RunDir
+from neatq_jax.rundir import SKIPPED_CHECKPOINTS, RunDir, write_atomic
 
 CHECKPOINT_DIR = "checkpoints"
 FORMAT = 1  # bump when the metadata layout changes
@@ -159,6 +159,22 @@ def _rewrap(template: PyTree, restored: PyTree) -> PyTree:
         template,
         restored,
     )
+
+
+def _shapes(tree: PyTree) -> dict[str, tuple[int, ...]]:
+    """Leaf shapes by path ``a.b.c``; dict keys and attributes name alike, so a
+    NamedTuple and orbax's dict of it agree."""
+
+    def name(path: tuple[Any, ...]) -> str:
+        return ".".join(
+            str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k))))
+            for k in path
+        )
+
+    return {
+        name(path): tuple(getattr(leaf, "shape", np.shape(leaf)))
+        for path, leaf in jax.tree_util.tree_leaves_with_path(tree)
+    }
 
 
 def state_sha256(state: PyTree) -> str:
@@ -347,6 +363,23 @@ class Checkpointer:
                     shutil.rmtree(path, ignore_errors=True)
         return sorted(found)
 
+    def _shape_mismatch(self, step: int, target: PyTree) -> str | None:
+        """The first array whose shape in checkpoint ``step`` differs from
+        ``target``'s, described; None if none does or the metadata cannot be read
+        (the restore then reports what is wrong)."""
+        try:
+            with _quiet_orbax():
+                meta = ocp.StandardCheckpointer().metadata(
+                    self.directory / str(step) / _ITEMS[0]
+                )
+            saved = _shapes(getattr(meta, "item_metadata", meta))
+        except Exception:
+            return None
+        for name, shape in _shapes(target).items():
+            if name in saved and saved[name] != shape:
+                return f"{name} is {list(saved[name])} there but {list(shape)} here"
+        return None
+
     def restore_latest(self, template: PyTree) -> Restored:
         """Restore the newest checkpoint that reads and verifies.
 
@@ -369,6 +402,16 @@ class Checkpointer:
         mgr = self._mgr()
         mgr.reload()
         target = _target(template)
+        # Other shapes are the config's doing, not corruption: say so, and
+        # neither try nor set aside any checkpoint.
+        mismatch = self._shape_mismatch(complete[-1], target)
+        if mismatch:
+            raise CheckpointError(
+                f"checkpoint {complete[-1]} in {self.directory} holds arrays of "
+                f"other sizes ({mismatch}); a resume cannot change array sizes "
+                "(population size, n_max, c_max, episode length): resume with the "
+                "config it was saved with"
+            )
         failed: list[int] = []
         last_reason = "orbax lists no step"
         steps = sorted(mgr.all_steps(), reverse=True)
@@ -425,7 +468,8 @@ class Checkpointer:
 
         A config other than the one the checkpoint was saved with is refused,
         naming the differing keys, unless ``force``. ``metrics.jsonl`` is then
-        cut to the lines it held at that checkpoint (atomically).
+        cut to the lines it held at that checkpoint (atomically), and the run's
+        ``config.toml`` becomes this config.
         """
         restored = self.restore_latest(template)
         meta = restored.metadata
@@ -441,6 +485,11 @@ class Checkpointer:
                 "resume with it anyway"
             )
         self.run.rewind_metrics(int(meta["metrics_lines"]), int(meta["metrics_bytes"]))
+        # Only now, with a state that fits, does a --force config replace the
+        # run's: a refused resume leaves config.toml as it was.
+        path = self.run.file("config.toml")
+        if not path.is_file() or path.read_text() != self.config_text:
+            write_atomic(path, self.config_text.encode())
         return restored
 
 

@@ -160,8 +160,6 @@ def _resume(args: argparse.Namespace) -> int:
             f"--resume {run.path}: config differs from the run's saved config in: "
             f"{', '.join(changed)}; pass --force to resume with it anyway"
         )
-    if changed:
-        run.write_config(cfg)
     progress = Progress(quiet=args.quiet)
     progress.message(
         f"neatq: task {cfg['task']}, seed {cfg['seed']}, resuming run dir {run.path}"

@@ -248,15 +248,15 @@ def test_save_restore_round_trip_is_exact(tmp_path):
 
 
 def test_restore_is_strict_about_shapes(tmp_path, capsys):
-    """A template of another shape is refused, and nothing is moved."""
+    """A template of another shape is refused by name; nothing is moved."""
     run = RunDir.create(tmp_path / "run")
     with Checkpointer(run, {"checkpoint": {"keep": 3, "every": 1}}) as ckpt:
         ckpt.save(1, _state(1), wall_time_s=0.0)
         wrong = dict(_state(1), tables=jnp.zeros((2, Q.TABLE_SIZE), jnp.float32))
-        with pytest.raises(CheckpointError, match="no usable checkpoint"):
+        with pytest.raises(CheckpointError, match=r"other sizes \(tables is \[4, "):
             ckpt.restore_latest(wrong)
-    assert checkpoint_steps(run.path) == [1]  # nothing moved when none restores
-    assert "checkpoint 1" in capsys.readouterr().err
+    assert checkpoint_steps(run.path) == [1]  # nothing moved
+    assert capsys.readouterr().err == ""  # a config's doing, not corruption
 
 
 def test_rewind_refuses_a_metrics_file_cut_short(tmp_path):
@@ -446,6 +446,23 @@ def test_config_mismatch_on_resume_is_refused_unless_forced(
     assert code == 0, err
     summary = json.loads((run / "summary.json").read_text())
     assert summary["episodes_per_learner"] == CHUNKS * 1000
+
+
+def test_forced_resume_that_changes_array_sizes_is_refused(
+    tmp_path, capsys, reference
+):
+    """--force cannot resume with other array sizes: one line naming the array,
+    exit 2, and the run dir (config, checkpoints, metrics) left as it was."""
+    run = _copy(reference, tmp_path)
+    before = {
+        p.relative_to(run): p.read_bytes() for p in run.rglob("*") if p.is_file()
+    }
+    code, err = _resume(run, capsys, "--force", "--set", "qlearning.num_learners=3")
+    assert code == 2 and err.count("\n") == 1, err
+    assert "holds arrays of other sizes" in err and "[2, " in err and "[3, " in err
+    assert "warning" not in err and "Traceback" not in err, err
+    after = {p.relative_to(run): p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    assert after == before
 
 
 def test_resume_without_checkpoint_is_one_line_exit_2(tmp_path, capsys, reference):
