@@ -789,19 +789,35 @@ def greedy_rollout(
     task: Task,
     neat: NeatParams,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Deterministic greedy rollout (ε = 0, no learning) of one network ``w [N, N]``.
+    """Deterministic greedy rollout (ε = 0, no learning) of one network ``w [N, N]``;
+    see :func:`policy_rollout`."""
+    return policy_rollout(w, genome, task, neat, jax.random.key(0), jnp.float32(0.0))
 
-    Runs one whole episode from ``reset``. Returns ``task.trace`` rows ``[T, F]``,
-    rewards ``[T]`` and a mask ``[T]`` of the steps taken before the episode ended
-    (later rows repeat the final state with zero reward).
+
+def policy_rollout(
+    w: jax.Array,
+    genome: Population,
+    task: Task,
+    neat: NeatParams,
+    key: jax.Array,
+    epsilon: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """One ε-greedy episode of a frozen network ``w [N, N]`` (no learning).
+
+    Runs one whole episode from ``reset``, exploring with probability ``epsilon``
+    (a scalar; 0 is greedy) with noise from ``key``. Returns ``task.trace`` rows
+    ``[T, F]``, rewards ``[T]`` and a mask ``[T]`` of the steps taken before the
+    episode ended (later rows repeat the final state with zero reward).
     """
     out0 = neat.n_inputs + 1
     iters = net.max_iterations(genome, neat.iters_per_connection)
+    noise = jax.random.uniform(key, (task.params.max_steps, 2))
 
-    def body(carry, _):
+    def body(carry, u):
         obs, env, done = carry
         y = net.relax(w, genome.node_kind, obs, iters, neat.no_change_threshold)[0]
-        action = jnp.argmax(y[out0 : out0 + task.num_actions]).astype(jnp.int32)
+        q = y[out0 : out0 + task.num_actions]
+        action, _ = epsilon_greedy(q, u[0], u[1], epsilon)
         obs2, env2, reward, term, trunc, info = task.step_env(env, action, task.params)
         row = task.trace(env2, info).astype(jnp.float32)
         keep = lambda a, b: jnp.where(done, b, a)  # noqa: E731
@@ -811,6 +827,6 @@ def greedy_rollout(
 
     obs0, env0 = task.reset(jax.random.key(0), task.params)
     _, (rows, rewards, live) = jax.lax.scan(
-        body, (obs0, env0, jnp.bool_(False)), None, length=task.params.max_steps
+        body, (obs0, env0, jnp.bool_(False)), noise
     )
     return rows, rewards, live

@@ -131,6 +131,34 @@ def test_autodiff_matches_finite_differences():
         assert float(new[1, 3]) == 0.0  # disabled link stays out
 
 
+@pytest.mark.parametrize("jit", [False, True])
+def test_policy_rollout_explores_at_rate_epsilon(jit):
+    # A network whose greedy action is always +Tmax (bias -> first output, 8):
+    # greedy holds +Tmax throughout; at ε a fraction ε·2/3 of steps is not +Tmax.
+    neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=1, n_max=8, c_max=9)
+    genome = G.make_genome(neat, [], [(0, 2, 3, 8.0, True)])
+    w = G.dense_weights(genome)
+    tk = NQ.Task(
+        task.reset, task.step_env, task.make_params(variant="neatq"), 3, task.trace
+    )
+    roll = jax.vmap(NQ.policy_rollout, (None, None, None, None, 0, 0))
+    if jit:
+        roll = jax.jit(roll, static_argnums=(2, 3))
+    keys = jax.random.split(jax.random.key(3), 16)
+    eps = jnp.array([0.0] + [0.3] * 15, jnp.float32)
+    rows, rewards, live = roll(w, genome, tk, neat, keys, eps)
+    chex.assert_shape(rows, (16, tk.params.max_steps, len(task.TRACE_FIELDS)))
+    assert bool(jnp.all(live))  # +Tmax alone cannot lift it past 2π
+    torque = np.asarray(rows[..., task.TRACE_FIELDS.index("torque")])
+    assert np.all(torque[0] == 20.0)
+    greedy_rows, _, _ = NQ.greedy_rollout(w, genome, tk, neat)
+    # Batched or not, the same episode (XLA may fuse the two a little apart).
+    np.testing.assert_allclose(np.asarray(greedy_rows), np.asarray(rows[0]), 1e-5)
+    off = np.mean(torque[1:] != 20.0)
+    assert 0.17 < off < 0.23, off  # 0.3 · 2/3 = 0.2 over 4,635 steps
+    assert not np.array_equal(torque[1], torque[2])  # each key its own noise
+
+
 def test_epsilon_greedy_and_annealing():
     q = jnp.asarray([0.1, 0.9, 0.3], jnp.float32)
     u = jnp.linspace(0.0, 0.999, 1000, dtype=jnp.float32)

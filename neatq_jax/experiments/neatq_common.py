@@ -20,6 +20,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from neatq_jax import config as C
@@ -150,21 +151,53 @@ def write_trace(run: RunDir, name: str, rows: np.ndarray, scoring: Scoring) -> N
     run.write_csv(name, ("t", *scoring.fields), body)
 
 
-def evaluate_greedy(
-    genome: G.Genome, task: NQ.Task, neat: G.NeatParams, scoring: Scoring, run: RunDir
-) -> dict[str, Any]:
-    """Greedy rollout of a solution: metrics, and ``trajectory.csv`` in ``run``."""
-    rollout = jax.jit(NQ.greedy_rollout, static_argnums=(2, 3))
+# Frozen ε-greedy episodes replayed per solution: how much of its success is
+# exploration luck (summary "exploring"); 100 give the rate to about ±5 %.
+EXPLORING_EPISODES = 100
+
+# One program for the greedy rollout and the exploring replays (vmapped).
+_rollouts = jax.jit(
+    jax.vmap(NQ.policy_rollout, (None, None, None, None, 0, 0)), static_argnums=(2, 3)
+)
+
+
+def evaluate_solution(
+    genome: G.Genome,
+    task: NQ.Task,
+    neat: G.NeatParams,
+    scoring: Scoring,
+    run: RunDir,
+    epsilon: float,
+    key: jax.Array,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A solution's frozen network (no learning), run from the task's start.
+
+    Returns the greedy rollout's metrics (its trace goes to ``trajectory.csv``)
+    and, over :data:`EXPLORING_EPISODES` ε-greedy episodes with noise from
+    ``key``, the success rate and mean return: whether the network solves the
+    task by itself, or only with a lucky draw of exploration.
+    """
+    n = EXPLORING_EPISODES
+    keys = jax.random.split(key, n + 1)
+    eps = jnp.full((n + 1,), epsilon, jnp.float32).at[0].set(0.0)
     rows, rewards, live = jax.device_get(
-        rollout(G.dense_weights(genome), genome, task, neat)
+        _rollouts(G.dense_weights(genome), genome, task, neat, keys, eps)
     )
-    rows = rows[live]
-    write_trace(run, "trajectory.csv", rows, scoring)
-    return {
-        **scoring.score(rows),
-        "return": float(np.sum(rewards)),
-        "env_steps": int(live.sum()),
+    greedy_rows = rows[0][live[0]]
+    write_trace(run, "trajectory.csv", greedy_rows, scoring)
+    greedy = {
+        **scoring.score(greedy_rows),
+        "return": float(np.sum(rewards[0])),
+        "env_steps": int(live[0].sum()),
     }
+    successes = [scoring.score(rows[i][live[i]])["success"] for i in range(1, n + 1)]
+    exploring = {
+        "episodes": n,
+        "epsilon": float(epsilon),
+        "success_rate": float(np.mean(successes)),
+        "mean_return": float(np.mean(np.sum(rewards[1:], axis=-1))),
+    }
+    return greedy, exploring
 
 
 def evaluate_run(
@@ -185,10 +218,16 @@ def evaluate_run(
         ) from None
     neat, task = neat_of(cfg), make_task(cfg)
     genome = genome_from_json(data, neat)
-    return {
-        "task": cfg["task"],
-        "greedy": evaluate_greedy(genome, task, neat, scoring_of(task), run),
-    }
+    greedy, exploring = evaluate_solution(
+        genome, task, neat, scoring_of(task), run, q_params(cfg).epsilon,
+        exploring_key(cfg),
+    )
+    return {"task": cfg["task"], "greedy": greedy, "exploring": exploring}
+
+
+def exploring_key(cfg: C.Config) -> jax.Array:
+    """The fixed noise key of a run's exploring replays (from its seed)."""
+    return jax.random.fold_in(jax.random.key(cfg["seed"]), 0x5EED)
 
 
 # Module-level jits with the (hashable) params static: repeated runs in one
@@ -392,7 +431,9 @@ def train_neatq(
             "return": float(solution["return"]),
             "env_steps": int(solution["length"]),
         }
-        summary["greedy"] = evaluate_greedy(genome, task, neat, scoring, run)
+        summary["greedy"], summary["exploring"] = evaluate_solution(
+            genome, task, neat, scoring, run, qp.epsilon, exploring_key(cfg)
+        )
     summary.update(
         {
             "wall_time_s": wall_s,
