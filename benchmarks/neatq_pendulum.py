@@ -9,7 +9,8 @@ asks for one XLA host device per core, so the groups of a CPU run in parallel.
 
 One generation of the thesis run is 100,000 episodes; MATLAB took about 40 min for
 it. Each selection mode is timed after compilation; lane utilisation is useful
-environment steps / (loop steps × lanes).
+environment steps / (loop steps × lanes). The last two columns say how far TD
+learning moved the weights in that generation (NEAT perturbs them by up to ±2.5).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import neatq_jax._host_devices  # noqa: F401
 
 # isort: split
 import jax
+import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import print_machine  # noqa: E402
@@ -49,7 +51,11 @@ def time_generation(neat: G.NeatParams, qp: NQ.QParams, tk: NQ.Task) -> dict:
     # As the trainer runs it: the groups, then their merge on one device.
     res = jax.block_until_ready(merge(call_placed(compiled, pop, jax.random.key(2))))
     run_s = time.perf_counter() - t0
+    # How far one generation of TD learning moved each network's weights.
+    moved = jnp.abs(res.weights - jax.vmap(G.dense_weights)(pop)).max(axis=(1, 2))
     return {
+        "dw_median": float(jnp.median(moved)),
+        "dw_max": float(moved.max()),
         "compile_s": compile_s,
         "run_s": run_s,
         "env_steps": int(res.env_steps),
@@ -87,7 +93,7 @@ def main() -> None:
           "thesis MATLAB ~40 min for 100k")
     print(f"{'selection':>20} {'lanes':>6} {'groups':>6} {'devices':>7} "
           f"{'compile s':>9} {'run s':>7} {'M steps/s':>9} {'episodes/s':>10} "
-          f"{'util':>5} {'vs 40 min':>9}")
+          f"{'util':>5} {'vs 40 min':>9} {'|dw| med':>8} {'|dw| max':>8}")
     for selection, lanes in modes:
         for groups in args.groups:
             qp = NQ.QParams(selection=selection, lanes=lanes, groups=groups,
@@ -100,7 +106,10 @@ def main() -> None:
                   f"{1 if mesh is None else mesh.size:>7} {r['compile_s']:>9.1f} "
                   f"{r['run_s']:>7.2f} {r['env_steps'] / r['run_s'] / 1e6:>9.2f} "
                   f"{r['episodes'] / r['run_s']:>10.0f} {r['utilisation']:>5.3f} "
-                  f"{THESIS_MATLAB_S / full:>8.0f}x")
+                  f"{THESIS_MATLAB_S / full:>8.0f}x {r['dw_median']:>8.3f} "
+                  f"{r['dw_max']:>8.3f}")
+    print("(|dw|: each network's largest weight change by its TD learning in the "
+          "generation; median and max over the population)")
     if scale != 1:
         print(f"(the 'vs 40 min' column extrapolates run s x {scale:g} to 100 "
               "episodes per individual)")
