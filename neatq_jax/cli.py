@@ -74,8 +74,9 @@ def _parser() -> argparse.ArgumentParser:
     evaluate = sub.add_parser(
         "evaluate",
         help="re-run the evaluation of a finished run",
-        description="Re-run the greedy evaluation from a run directory's saved "
-        "solution and print its metrics as JSON.",
+        description="Re-run the evaluation of a run directory's saved solution "
+        "(tabular: the greedy rollouts; NEAT+Q: the greedy rollout and 100 frozen "
+        "ε-greedy replays) and print its metrics as JSON.",
     )
     evaluate.add_argument("run_dir", help="a run directory written by `neatq train`")
 
