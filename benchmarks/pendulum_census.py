@@ -2,6 +2,7 @@
 
     python benchmarks/pendulum_census.py                     # census + search
     python benchmarks/pendulum_census.py --samples 20000 --search-seeds 1  # quick
+    python benchmarks/pendulum_census.py --max-torque 100 --search-seeds 1
 
 The thesis reports that NEAT+Q solved the pendulum in generation 1 with a network
 that has no hidden node. This script measures how hard the SPEC §5 task is for
@@ -19,7 +20,7 @@ such networks, without NEAT and without learning, using the package's own task:
 Success is counted under two criteria: SPEC's (10 s in a row within ±30° of
 upright) and the C++ listing's test as printed, ``R >= cos(pi/6)*DT``, applied
 to the NEAT+Q reward R = (1 − cos θ)Δt, i.e. 10 s in a row with
-1 − cos θ ≥ cos 30° (within about 82° of upright).
+1 − cos θ ≥ cos 30°, i.e. more than 82° from hanging (within 98° of upright).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import print_machine  # noqa: E402
 
+from neatq_jax.physics import pendulum as phys  # noqa: E402
 from neatq_jax.tasks import pendulum as task  # noqa: E402
 
 INIT_HALF_RANGE = 2.5  # NEAT's initial weights: uniform in ±weight_range / 2
@@ -141,17 +143,22 @@ def main() -> None:
     parser.add_argument("--sigma", type=float, default=0.25)
     parser.add_argument("--search-seeds", type=int, default=4)
     parser.add_argument("--search-hidden", type=int, nargs="+", default=[0, 4])
+    parser.add_argument("--max-torque", type=float, default=20.0,
+                        help="torque limit [N m] (SPEC: 20, below m g L d = 98.1)")
     args = parser.parse_args()
     for name in ("samples", "pop", "generations", "search_seeds"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
     print_machine()
-    env = task.make_params(variant="neatq")
+    if args.max_torque <= 0:
+        parser.error("--max-torque must be positive")
+    physics = phys.PendulumParams(max_torque=args.max_torque)
+    env = task.make_params(physics, variant="neatq")
     goal = env.goal_steps
-    print(f"task: SPEC §5 pendulum, {env.max_steps} steps of {env.dt:.4f} s; success "
-          f"= {goal} steps in a row upright")
+    print(f"task: SPEC §5 pendulum, ±{args.max_torque:g} N m, {env.max_steps} steps "
+          f"of {env.dt:.4f} s; success = {goal} steps in a row upright")
     print(f"\ncensus: {args.samples:,} random greedy networks per row")
-    print(f"{'hidden':>6} {'SPEC ±30°':>10} {'listing ~82°':>12} {'best return':>11}"
+    print(f"{'hidden':>6} {'SPEC ±30°':>10} {'listing ±98°':>12} {'best return':>11}"
           f" {'s':>5}")
     for hidden in args.hidden:
         t0 = time.perf_counter()

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ from typing import Any
 import neatq_jax._host_devices  # noqa: F401
 
 # isort: split
+from neatq_jax import config as C
 from neatq_jax import experiments
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
@@ -62,13 +64,22 @@ def main() -> None:
     columns = args.column or list(DEFAULT_COLUMNS)
     variants = [parse_variant(v) for v in args.variant] or [("default", [])]
     out = Path(args.out)
+    # Every run's config is checked before the first one trains: a bad override in
+    # the last variant must not surface hours in.
+    try:
+        loaded = {(name, seed): experiments.load(args.config, args.overrides + extra,
+                                                 seed)
+                  for name, extra in variants for seed in args.seeds}
+    except C.ConfigError as err:
+        print(f"seeds.py: error: {err}", file=sys.stderr)
+        sys.exit(2)
     results = []
     print("| variant | seed | " + " | ".join(columns) + " |")
     print("|---" * (len(columns) + 2) + "|")
     for name, extra in variants:
         rows = []
         for seed in args.seeds:
-            cfg, module = experiments.load(args.config, args.overrides + extra, seed)
+            cfg, module = loaded[name, seed]
             run = RunDir.create(out / name / f"seed{seed}", force=True)
             run.write_config(cfg)
             summary = module.train(cfg, run, Progress(quiet=True))

@@ -179,3 +179,19 @@ def test_bench_cli_help_and_one_line_errors():
         assert proc.returncode == 2
         assert proc.stderr.strip().count("\n") == 0, proc.stderr
         assert proc.stderr.startswith("neatq bench: error: ")
+
+
+def test_seeds_script_checks_every_variant_before_training(tmp_path):
+    """A bad override in the last variant: one error line, exit 2, nothing written."""
+    out = tmp_path / "seeds"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "seeds.py"),
+         str(ROOT / "configs" / "smoke_pendulum_neatq.toml"), "--seeds", "0", "1",
+         "--variant", "ok:", "--variant", "bad:pendulum.max_torque=100",
+         "--out", str(out)],
+        capture_output=True, text=True, cwd=ROOT, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0, proc.stderr
+    assert proc.stderr.startswith("seeds.py: error: pendulum.max_torque")
+    assert proc.stdout == "" and not out.exists()
