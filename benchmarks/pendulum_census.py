@@ -21,6 +21,8 @@ Success is counted under two criteria: SPEC's (10 s in a row within ±30° of
 upright) and the C++ listing's test as printed, ``R >= cos(pi/6)*DT``, applied
 to the NEAT+Q reward R = (1 − cos θ)Δt, i.e. 10 s in a row with
 1 − cos θ ≥ cos 30°, i.e. more than 82° from hanging (within 98° of upright).
+``--max-torque`` changes the torque limit (SPEC: 20 N m) to show how the counts
+depend on it.
 """
 
 from __future__ import annotations
@@ -149,9 +151,9 @@ def main() -> None:
     for name in ("samples", "pop", "generations", "search_seeds"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
-    print_machine()
     if args.max_torque <= 0:
         parser.error("--max-torque must be positive")
+    print_machine()
     physics = phys.PendulumParams(max_torque=args.max_torque)
     env = task.make_params(physics, variant="neatq")
     goal = env.goal_steps
