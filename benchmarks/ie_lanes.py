@@ -5,20 +5,22 @@
 One NEAT+Q pendulum generation from the same initial population and key, played
 with 1 lane (exactly the listing's sequential IE), then with 10 and 25 lanes. For
 each it prints how the episode allocation and the fitness ranking agree with the
-sequential run, and the wall time (the first call of each lane count compiles).
+sequential run, and the wall time after compilation.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
+import sys
+from pathlib import Path
 
-import jax
 import numpy as np
 
-from neatq_jax import genome as G
-from neatq_jax import neatq as NQ
-from neatq_jax.tasks import pendulum as task
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _engine import NoSuccess, pendulum_task, time_generation  # noqa: E402
+
+from neatq_jax import genome as G  # noqa: E402
+from neatq_jax import neatq as NQ  # noqa: E402
 
 
 def _rank(x: np.ndarray) -> np.ndarray:
@@ -35,19 +37,15 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     args = parser.parse_args()
     neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=args.pop, n_max=12, c_max=40)
-    tk = NQ.Task(task.reset, task.step_env, task.make_params(variant="neatq"),
-                 task.NUM_ACTIONS, task.trace)
-    play = jax.jit(NQ.run_generation, static_argnums=(2, 3, 4))
+    tk = NoSuccess(pendulum_task())
     for seed in args.seeds:
-        pop = G.init(jax.random.key(seed), neat).population
         runs = {}
         for lanes in (1, *args.lanes):
-            qp = NQ.QParams(lanes=lanes, episodes_per_individual=args.episodes)
-            t0 = time.perf_counter()
-            res = jax.block_until_ready(play(pop, jax.random.key(100 + seed), tk,
-                                             neat, qp))
+            cfg = NQ.EngineConfig(lanes=lanes, episodes_per_individual=args.episodes)
+            r = time_generation(neat, cfg, tk, seed=seed)
+            res = r["result"]
             runs[lanes] = (np.asarray(res.episodes), np.asarray(res.fitness),
-                           time.perf_counter() - t0)
+                           r["run_s"])
         e1, f1, t1 = runs[1]
         for lanes in args.lanes:
             e, f, t = runs[lanes]

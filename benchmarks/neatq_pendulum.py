@@ -11,57 +11,27 @@ One generation of the thesis run is 100,000 episodes; MATLAB took about 40 min f
 it. Each selection mode is timed after compilation; lane utilisation is useful
 environment steps / (loop steps × lanes). The last two columns say how far TD
 learning moved the weights in that generation (NEAT perturbs them by up to ±2.5).
+Success is switched off, so every episode of the budget is played.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 # Before JAX starts: one XLA host device per core, so selection groups run in parallel.
 import neatq_jax._host_devices  # noqa: F401
 
 # isort: split
-import jax
-import jax.numpy as jnp
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _engine import NoSuccess, pendulum_task, time_generation  # noqa: E402
 from _machine import print_machine  # noqa: E402
 
 from neatq_jax import genome as G  # noqa: E402
 from neatq_jax import neatq as NQ  # noqa: E402
-from neatq_jax.devices import call_placed  # noqa: E402
-from neatq_jax.tasks import pendulum as task  # noqa: E402
 
 THESIS_MATLAB_S = 40 * 60.0
-
-
-def time_generation(neat: G.NeatParams, qp: NQ.QParams, tk: NQ.Task) -> dict:
-    """Compile and time one generation of NEAT+Q on a fresh population."""
-    pop = G.init(jax.random.key(0), neat).population
-    fn = jax.jit(NQ.run_groups, static_argnums=(2, 3, 4, 5))
-    merge = jax.jit(NQ.merge_groups)
-    t0 = time.perf_counter()
-    mesh = NQ.group_mesh(qp.groups)
-    compiled = fn.lower(pop, jax.random.key(1), tk, neat, qp, mesh).compile()
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    # As the trainer runs it: the groups, then their merge on one device.
-    res = jax.block_until_ready(merge(call_placed(compiled, pop, jax.random.key(2))))
-    run_s = time.perf_counter() - t0
-    # How far one generation of TD learning moved each network's weights.
-    moved = jnp.abs(res.weights - jax.vmap(G.dense_weights)(pop)).max(axis=(1, 2))
-    return {
-        "dw_median": float(jnp.median(moved)),
-        "dw_max": float(moved.max()),
-        "compile_s": compile_s,
-        "run_s": run_s,
-        "env_steps": int(res.env_steps),
-        "episodes": int(res.episodes_done),
-        "utilisation": int(res.env_steps) / int(res.lane_steps),
-    }
 
 
 def main() -> None:
@@ -78,14 +48,13 @@ def main() -> None:
     args = parser.parse_args()
     for g in args.groups:
         try:
-            NQ.QParams(groups=g, lanes=min(args.lanes)).check_groups(args.pop)
+            NQ.EngineConfig(groups=g, lanes=min(args.lanes)).check_groups(args.pop)
         except ValueError as err:
             parser.error(f"--groups: {err}")
     print_machine()
     neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=args.pop, n_max=12,
                         c_max=40)
-    tk = NQ.Task(task.reset, task.step_env, task.make_params(variant="neatq"),
-                 task.NUM_ACTIONS, task.trace)
+    tk = NoSuccess(pendulum_task())  # every episode of the budget is played
     modes = [("uniform", 0)] + [("interval_estimation", n) for n in args.lanes]
     scale = 100 / args.episodes
     print(f"pop {args.pop} x {args.episodes} episodes of 20 s "
@@ -96,9 +65,9 @@ def main() -> None:
           f"{'util':>5} {'vs 40 min':>9} {'|dw| med':>8} {'|dw| max':>8}")
     for selection, lanes in modes:
         for groups in args.groups:
-            qp = NQ.QParams(selection=selection, lanes=lanes, groups=groups,
-                            episodes_per_individual=args.episodes,
-                            td_update=args.td_update)
+            qp = NQ.EngineConfig(selection=selection, lanes=lanes, groups=groups,
+                                 episodes_per_individual=args.episodes,
+                                 td_update=args.td_update)
             r = time_generation(neat, qp, tk)
             full = r["run_s"] * scale
             mesh = NQ.group_mesh(groups)

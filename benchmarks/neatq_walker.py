@@ -25,8 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import print_machine  # noqa: E402
 
 from neatq_jax import experiments  # noqa: E402
-from neatq_jax.progress import Progress  # noqa: E402
 from neatq_jax.rundir import RunDir  # noqa: E402
+from neatq_jax.training import train_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 THESIS_S = 12 * 3600 + 20 * 60
@@ -35,11 +35,11 @@ THESIS_PER_GEN_S = THESIS_S / 23
 
 def run_seed(seed: int, lanes: int, overrides: list[str]) -> dict:
     """Train one seed to the first 30 s walk; return its summary."""
-    cfg, module = experiments.load(
+    cfg, exp = experiments.load(
         ROOT / "configs" / "walker_neatq.toml",
         [f"neatq.lanes={lanes}", *overrides], seed)
     with tempfile.TemporaryDirectory() as tmp:
-        return module.train(cfg, RunDir.create(Path(tmp) / "run"), Progress(quiet=True))
+        return train_config(cfg, exp, RunDir.create(Path(tmp) / "run"))
 
 
 def main() -> None:

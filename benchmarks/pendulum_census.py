@@ -9,7 +9,8 @@ that has no hidden node. This script measures how hard the SPEC §5 task is for
 such networks, without NEAT and without learning, using the package's own task:
 
 - **census**: the greedy policy of ``--samples`` random networks per architecture
-  (NEAT's initial weights, uniform in ±2.5; inputs, bias → H sigmoid hidden nodes
+  (weights uniform in ±``--init-range``, NEAT's initial ±1 by default, which the
+  issue-4 figures predate: they used ±2.5; inputs, bias → H sigmoid hidden nodes
   → 3 outputs, all links present) is rolled out once from rest. It counts the
   policies that meet the success criterion and the best return;
 - **search**: a direct policy search on the same networks: truncation selection of
@@ -43,7 +44,6 @@ from _machine import print_machine  # noqa: E402
 from neatq_jax.physics import pendulum as phys  # noqa: E402
 from neatq_jax.tasks import pendulum as task  # noqa: E402
 
-INIT_HALF_RANGE = 2.5  # NEAT's initial weights: uniform in ±weight_range / 2
 LISTING_COS = 1.0 - math.cos(math.pi / 6.0)  # cos θ at the listing's threshold
 
 
@@ -54,7 +54,7 @@ def _rollout(params, env: task.EnvParams) -> tuple[jax.Array, jax.Array, jax.Arr
     listing's upright tests.
     """
     w_hidden, w_out = params
-    obs0, state0 = task.reset(jax.random.key(0), env)
+    obs0, state0 = task.reset_state(jax.random.key(0), env)
 
     def body(carry, _):
         obs, state, done, ret, run, best, run_l, best_l = carry
@@ -63,7 +63,7 @@ def _rollout(params, env: task.EnvParams) -> tuple[jax.Array, jax.Array, jax.Arr
         # Sigmoid outputs are monotone, so the greedy action is the argmax of
         # the output pre-activations.
         action = jnp.argmax(w_out @ jnp.concatenate([z, h])).astype(jnp.int32)
-        obs2, state2, reward, term, trunc, _ = task.step_env(state, action, env)
+        obs2, state2, reward, term, trunc, _ = task.advance(state, action, env)
         live = ~done
         cos = jnp.cos(state2.theta)
         up = live & ~term & (cos <= -task.UPRIGHT_COS)
@@ -85,21 +85,22 @@ def _evaluate(env: task.EnvParams):
     return jax.jit(jax.vmap(lambda p: _rollout(p, env)))
 
 
-def _random_networks(key: jax.Array, n: int, hidden: int):
-    """``n`` networks with NEAT's initial weight distribution."""
+def _random_networks(key: jax.Array, n: int, hidden: int, init_range: float = 1.0):
+    """``n`` networks with weights uniform in ±``init_range``."""
     k1, k2 = jax.random.split(key)
-    lo, hi = -INIT_HALF_RANGE, INIT_HALF_RANGE
+    lo, hi = -init_range, init_range
     return (jax.random.uniform(k1, (n, hidden, 3), jnp.float32, lo, hi),
             jax.random.uniform(k2, (n, 3, 3 + hidden), jnp.float32, lo, hi))
 
 
-def census(evaluate, hidden: int, samples: int, goal: int, chunk: int = 50_000):
+def census(evaluate, hidden: int, samples: int, goal: int, init_range: float = 1.0,
+           chunk: int = 50_000):
     """Counts of random greedy policies meeting each criterion, and the best return."""
     solved = solved_l = 0
     best_ret = 0.0
     for start in range(0, samples, chunk):
         n = min(chunk, samples - start)
-        nets = _random_networks(jax.random.key(1000 + start), n, hidden)
+        nets = _random_networks(jax.random.key(1000 + start), n, hidden, init_range)
         ret, run, run_l = (np.asarray(x) for x in evaluate(nets))
         solved += int((run >= goal).sum())
         solved_l += int((run_l >= goal).sum())
@@ -108,12 +109,13 @@ def census(evaluate, hidden: int, samples: int, goal: int, chunk: int = 50_000):
 
 
 def search(evaluate, hidden: int, seed: int, pop: int, generations: int,
-           sigma: float, goal: int) -> tuple[int | None, float]:
+           sigma: float, goal: int, init_range: float = 1.0
+           ) -> tuple[int | None, float]:
     """Truncation-selection policy search; (generation of the first SPEC success or
     None, best return)."""
     key = jax.random.key(seed)
     key, k0 = jax.random.split(key)
-    nets = _random_networks(k0, pop, hidden)
+    nets = _random_networks(k0, pop, hidden, init_range)
     n_elite = max(1, pop // 10)
     best = 0.0
     for gen in range(1, generations + 1):
@@ -147,24 +149,30 @@ def main() -> None:
     parser.add_argument("--search-hidden", type=int, nargs="+", default=[0, 4])
     parser.add_argument("--max-torque", type=float, default=20.0,
                         help="torque limit [N m] (SPEC: 20, below m g L d = 98.1)")
+    parser.add_argument("--init-range", type=float, default=1.0,
+                        help="census weights uniform in ± this (NEAT's initial: 1)")
     args = parser.parse_args()
     for name in ("samples", "pop", "generations", "search_seeds"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
     if args.max_torque <= 0:
         parser.error("--max-torque must be positive")
+    if args.init_range <= 0:
+        parser.error("--init-range must be positive")
     print_machine()
     physics = phys.PendulumParams(max_torque=args.max_torque)
     env = task.make_params(physics, variant="neatq")
     goal = env.goal_steps
     print(f"task: SPEC §5 pendulum, ±{args.max_torque:g} N m, {env.max_steps} steps "
           f"of {env.dt:.4f} s; success = {goal} steps in a row upright")
-    print(f"\ncensus: {args.samples:,} random greedy networks per row")
+    print(f"\ncensus: {args.samples:,} random greedy networks per row, weights in "
+          f"±{args.init_range:g}")
     print(f"{'hidden':>6} {'SPEC ±30°':>10} {'listing ±98°':>12} {'best return':>11}"
           f" {'s':>5}")
     for hidden in args.hidden:
         t0 = time.perf_counter()
-        solved, solved_l, best = census(_evaluate(env), hidden, args.samples, goal)
+        solved, solved_l, best = census(_evaluate(env), hidden, args.samples, goal,
+                                        args.init_range)
         print(f"{hidden:>6} {solved:>10} {solved_l:>12} {best:>11.2f}"
               f" {time.perf_counter() - t0:>5.0f}")
     print(f"\nsearch: pop {args.pop}, top 10 % kept, ±{args.sigma} perturbation, "
@@ -173,7 +181,7 @@ def main() -> None:
     for hidden in args.search_hidden:
         evaluate = _evaluate(env)
         rows = [search(evaluate, hidden, s, args.pop, args.generations, args.sigma,
-                       goal) for s in range(args.search_seeds)]
+                       goal, args.init_range) for s in range(args.search_seeds)]
         gens = ["-" if g is None else str(g) for g, _ in rows]
         solved = sum(g is not None for g, _ in rows)
         print(f"  {hidden} hidden: solved {solved}/{len(rows)} seeds; generation "

@@ -26,8 +26,8 @@ import neatq_jax._host_devices  # noqa: F401
 # isort: split
 from neatq_jax import config as C
 from neatq_jax import experiments
-from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
+from neatq_jax.training import train_config
 
 DEFAULT_COLUMNS = (
     "solved", "generation_solved", "wall_time_s", "hidden_nodes", "enabled_connections",
@@ -79,10 +79,10 @@ def main() -> None:
     for name, extra in variants:
         rows = []
         for seed in args.seeds:
-            cfg, module = loaded[name, seed]
+            cfg, exp = loaded[name, seed]
             run = RunDir.create(out / name / f"seed{seed}", force=True)
             run.write_config(cfg)
-            summary = module.train(cfg, run, Progress(quiet=True))
+            summary = train_config(cfg, exp, run)
             row = [lookup(summary, c) for c in columns]
             rows.append(row)
             results.append({"variant": name, "seed": seed, "overrides": extra,

@@ -34,13 +34,9 @@ from typing import Any
 import neatq_jax._host_devices  # noqa: F401
 
 # isort: split
-import jax.numpy as jnp
-
 from neatq_jax import config as C
 from neatq_jax import experiments
-from neatq_jax import neatq as NQ
 from neatq_jax import qtable as Q
-from neatq_jax.experiments import neatq_common
 from neatq_jax.tasks import pendulum as pendulum_task
 
 HERE = Path(__file__).resolve().parent
@@ -68,6 +64,8 @@ neatq_walker = sibling("neatq_walker")
 numpy_walker_peer = sibling("numpy_walker_peer")
 qtable_bench = sibling("qtable")
 machine_info = sibling("_machine").machine_info
+_engine = sibling("_engine")
+NoSuccess, time_generation = _engine.NoSuccess, _engine.time_generation
 
 SCHEMA_VERSION = 1
 THESIS_TABULAR_EPISODES = 1_000_000
@@ -174,25 +172,16 @@ def bench_tabular(episodes: int, chunk: int) -> dict[str, Any]:
     return out
 
 
-def _without_success(tk: NQ.Task) -> NQ.Task:
-    """The task with success never reported, so a generation plays its whole budget."""
-
-    def step_env(state, action, params):
-        *rest, info = tk.step_env(state, action, params)
-        return (*rest, {**info, "success": jnp.zeros_like(info["success"])})
-
-    return tk._replace(step_env=step_env)
-
-
 def bench_pendulum(pop: int, episodes: int) -> dict[str, Any]:
     """One NEAT+Q pendulum generation (configs/pendulum_neatq.toml: IE, 250 lanes)."""
-    cfg, module = experiments.load(
+    cfg, exp = experiments.load(
         ROOT / "configs" / "pendulum_neatq.toml",
         [f"neat.pop_size={pop}", f"neatq.episodes_per_individual={episodes}"],
     )
-    qp = neatq_common.q_params(cfg)
-    tk = _without_success(module.make_task(cfg))
-    r = neatq_pendulum.time_generation(module.neat_of(cfg), qp, tk)
+    program = exp.program(cfg, None)
+    # Success never reported: the generation plays its whole budget.
+    r = time_generation(program.neat, program.engine, NoSuccess(program.task),
+                        program.hp)
     full_eps = THESIS_PENDULUM[0] * THESIS_PENDULUM[1]
     factor = full_eps / r["episodes"]
     note = ""
@@ -204,8 +193,8 @@ def bench_pendulum(pop: int, episodes: int) -> dict[str, Any]:
         )
     out = _timing(
         f"NEAT+Q pendulum, one generation of pop {THESIS_PENDULUM[0]} x "
-        f"{THESIS_PENDULUM[1]} episodes ({qp.selection}, "
-        f"{qp.num_lanes(pop)} lanes)",
+        f"{THESIS_PENDULUM[1]} episodes ({program.engine.selection}, "
+        f"{program.engine.num_lanes(pop)} lanes)",
         neatq_pendulum.THESIS_MATLAB_S, "~40 min, MATLAB (2007)",
         compile_s=r["compile_s"], run_s=r["run_s"], env_steps=r["env_steps"],
         episodes=r["episodes"], generations=None, factor=factor,

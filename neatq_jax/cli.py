@@ -22,8 +22,9 @@ from neatq_jax import __version__, _host_devices, experiments  # noqa: F401
 import jax
 
 from neatq_jax import config as C
+from neatq_jax import training
 from neatq_jax.progress import Progress
-from neatq_jax.rundir import RunDir, dumps
+from neatq_jax.rundir import RunDir, dumps, write_atomic
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -45,8 +46,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument(
         "config",
         nargs="?",
-        help="path to a TOML config, e.g. configs/*.toml (optional with --resume: "
-        "then RUN_DIR/config.toml is used)",
+        help="a TOML config: a path, or the name of a packaged config such as "
+        "walker_neatq (neatq config --list); optional with --resume, which then "
+        "uses RUN_DIR/config.toml",
     )
     train.add_argument(
         "--resume",
@@ -74,11 +76,28 @@ def _parser() -> argparse.ArgumentParser:
     evaluate = sub.add_parser(
         "evaluate",
         help="re-run the evaluation of a finished run",
-        description="Re-run the evaluation of a run directory's saved solution "
-        "(tabular: the greedy rollouts; NEAT+Q: the greedy rollout and 100 frozen "
-        "ε-greedy replays) and print its metrics as JSON.",
+        description="Re-run the evaluation of a run directory's saved network "
+        "(tabular: the greedy rollouts; NEAT+Q: the frozen greedy episode, 100 frozen "
+        "ε-greedy replays and N greedy episodes from perturbed starts) and print it "
+        "as JSON. Writes nothing unless --out.",
     )
     evaluate.add_argument("run_dir", help="a run directory written by `neatq train`")
+    evaluate.add_argument(
+        "--perturb", type=int, metavar="N",
+        help="NEAT+Q: N frozen greedy episodes from perturbed starts (walker: angles "
+        "±0.05 rad, rates ±0.1 rad/s; pendulum: ±0.1 rad, ±0.1 rad/s); default 100")
+    evaluate.add_argument("--out", metavar="FILE",
+                          help="also write the JSON to FILE (nothing else is written)")
+
+    config = sub.add_parser(
+        "config",
+        help="print a config with every default filled in and documented",
+        description="Print the resolved config NAME (a packaged config such as "
+        "walker_neatq, or a path) with every field's default and doc; --list names "
+        "the packaged configs.",
+    )
+    config.add_argument("name", nargs="?", help="packaged config name or TOML path")
+    config.add_argument("--list", action="store_true", help="list packaged configs")
 
     sub.add_parser(
         "tasks",
@@ -123,18 +142,20 @@ def _train(args: argparse.Namespace) -> int:
         return _resume(args)
     if args.config is None:
         raise C.ConfigError("train: give a CONFIG file, or --resume RUN_DIR")
-    cfg, module = experiments.load(args.config, args.overrides, args.seed)
-    out = (
-        args.out
-        or Path("runs") / f"{Path(args.config).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
-    )
+    if args.out is not None and not args.out.strip():
+        raise C.ConfigError("--out: empty; give a directory or leave --out out")
+    cfg, exp = experiments.load(args.config, args.overrides, args.seed)
+    out = args.out or Path("runs") / (
+        f"{Path(str(args.config)).stem}-{time.strftime('%Y%m%d-%H%M%S')}")
     run = RunDir.create(out, force=args.force)
     run.write_config(cfg)
     progress = Progress(quiet=args.quiet)
     progress.message(
         f"neatq: task {cfg['task']}, seed {cfg['seed']}, run dir {run.path}"
     )
-    return _finish(module.train(cfg, run, progress), run, progress)
+    program = exp.program(cfg, run, progress)
+    summary = training.train(program, cfg, run, progress)
+    return _finish(summary, run, progress)
 
 
 def _resume(args: argparse.Namespace) -> int:
@@ -150,11 +171,9 @@ def _resume(args: argparse.Namespace) -> int:
             "without --resume"
         )
     saved, _ = experiments.load(run.file("config.toml"))
-    cfg, module = experiments.load(
+    cfg, exp = experiments.load(
         args.config or run.file("config.toml"), args.overrides, args.seed
     )
-    if not getattr(module, "RESUMABLE", False):
-        raise C.ConfigError(f"task {cfg['task']!r} does not support --resume yet")
     changed = C.diff_keys(saved, cfg)
     if changed and not args.force:
         raise C.ConfigError(
@@ -165,7 +184,9 @@ def _resume(args: argparse.Namespace) -> int:
     progress.message(
         f"neatq: task {cfg['task']}, seed {cfg['seed']}, resuming run dir {run.path}"
     )
-    summary = module.train(cfg, run, progress, resume=True, force=args.force)
+    program = exp.program(cfg, run, progress)
+    summary = training.train(program, cfg, run, progress, resume=True,
+                             force=args.force)
     return _finish(summary, run, progress)
 
 
@@ -181,12 +202,28 @@ def _evaluate(args: argparse.Namespace) -> int:
     path = Path(args.run_dir)
     if not (path / "config.toml").is_file():
         raise C.ConfigError(f"{path}: not a run directory (no config.toml)")
+    if args.perturb is not None and args.perturb < 1:
+        raise C.ConfigError(f"--perturb: must be >= 1, got {args.perturb}")
     run = RunDir(path)
-    cfg = run.read_config()
-    module = experiments.module_for(cfg.get("task"))
-    if not hasattr(module, "evaluate"):
-        raise C.ConfigError(f"task {cfg['task']!r} has no separate evaluation")
-    print(dumps(module.evaluate(run)))
+    cfg, exp = experiments.load(run.file("config.toml"))
+    if args.perturb is not None and not exp.neatq:
+        raise C.ConfigError(f"--perturb: only for NEAT+Q runs, not {cfg['task']}")
+    result = exp.evaluate(run, cfg, args.perturb or 100)
+    print(dumps(result))
+    if args.out:
+        write_atomic(Path(args.out), (dumps(result) + "\n").encode())
+    return 0
+
+
+def _config(args: argparse.Namespace) -> int:
+    """``neatq config NAME``: the whole resolved config, every field documented."""
+    if args.list or not args.name:
+        for name, path in sorted(experiments.packaged_configs().items()):
+            first = path.read_text().splitlines()[:1]
+            print(f"{name:28s} {first[0].lstrip('# ') if first else ''}")
+        return 0
+    cfg, exp = experiments.load(args.name)
+    print(C.to_documented_toml(cfg, exp.schema), end="")
     return 0
 
 
@@ -205,7 +242,9 @@ def main(argv: list[str] | None = None) -> int:
             return _evaluate(args)
         if args.command == "bench":
             return _bench(extra)
-        for name in sorted(experiments.TASKS):
+        if args.command == "config":
+            return _config(args)
+        for name in [*sorted(experiments.BUILTIN), *experiments.TASK_FORMS]:
             print(name)
         return 0
     except C.ConfigError as err:

@@ -39,6 +39,8 @@ class Field:
 
     def coerce(self, name: str, value: Any) -> Any:
         """Return ``value`` converted to this field's type, or raise ConfigError."""
+        if self.kind is list:
+            return self._coerce_list(name, value)
         if (
             self.kind is float
             and isinstance(value, int)
@@ -60,12 +62,27 @@ class Field:
         return value
 
 
+    def _coerce_list(self, name: str, value: Any) -> list[float]:
+        """A list of finite numbers, as floats."""
+        if not isinstance(value, list):
+            raise ConfigError(f"{name}: expected a list of numbers, got {value!r}")
+        out = []
+        for i, v in enumerate(value):
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ConfigError(f"{name}[{i}]: expected a number, got {v!r}")
+            out.append(float(v))
+        if self.check is not None and not self.check(out):
+            raise ConfigError(f"{name}: must be {self.allowed}, got {value!r}")
+        return out
+
+
 def _type_name(kind: type) -> str:
     return {
         int: "an integer",
         float: "a number",
         bool: "true or false",
         str: "a string",
+        list: "a list",
     }.get(kind, kind.__name__)
 
 
@@ -126,6 +143,17 @@ def choice(default: str, options: tuple[str, ...], doc: str) -> Field:
 def text(default: str, doc: str) -> Field:
     """A free-form string field."""
     return Field(default, str, doc)
+
+
+def numbers(doc: str) -> Field:
+    """A list of numbers (default empty), e.g. per-observation bounds."""
+    return Field([], list, doc)
+
+
+def optional_real(doc: str, *, lo: float | None = None) -> Field:
+    """A float field that may be left unset (default None, omitted from TOML)."""
+    return Field(None, float, doc, _range_check(lo, None, False, False),
+                 _range_text(lo, None))
 
 
 def _range_check(lo, hi, lo_open, hi_open):
@@ -234,23 +262,61 @@ def resolve(raw: Mapping[str, Any], schema: Schema) -> Config:
                 raise ConfigError(f"unknown top-level key {key!r}{hint}")
             cfg[key] = top[key].coerce(key, value)
     for key, field in top.items():
-        cfg.setdefault(key, field.default)
+        cfg.setdefault(key, _fresh(field.default))
     for name, fields in sections.items():
         section = cfg.setdefault(name, {})
         for key, field in fields.items():
-            section.setdefault(key, field.default)
+            section.setdefault(key, _fresh(field.default))
     return cfg
+
+
+def _fresh(default: Any) -> Any:
+    """A default value that configs do not share (lists are copied)."""
+    return list(default) if isinstance(default, list) else default
 
 
 def to_toml(cfg: Mapping[str, Any]) -> str:
     """Serialise a resolved config (scalars and one level of sections) as TOML."""
     lines = [
-        f"{k} = {_toml_value(v)}" for k, v in cfg.items() if not isinstance(v, dict)
+        f"{k} = {_toml_value(v)}"
+        for k, v in cfg.items()
+        if not isinstance(v, dict) and v is not None
     ]
     for name, section in cfg.items():
         if isinstance(section, dict):
             lines += ["", f"[{name}]"]
-            lines += [f"{k} = {_toml_value(v)}" for k, v in section.items()]
+            lines += [
+                f"{k} = {_toml_value(v)}" for k, v in section.items() if v is not None
+            ]
+    return "\n".join(lines) + "\n"
+
+
+def to_documented_toml(cfg: Mapping[str, Any], schema: Schema) -> str:
+    """Like :func:`to_toml`, each value followed by its field's doc and allowed
+    values as a comment (what ``neatq config NAME`` prints). Unset optional
+    values appear commented out."""
+    lines: list[str] = []
+
+    def emit(name: str, value: Any, field: Field | None) -> None:
+        doc = ""
+        if field is not None:
+            allowed = f" ({field.allowed})" if field.allowed else ""
+            doc = f"  # {field.doc}{allowed}"
+        if value is None:
+            lines.append(f"# {name} = (unset){doc}")
+        else:
+            lines.append(f"{name} = {_toml_value(value)}{doc}")
+
+    top = schema.get(TOP, {})
+    for k, v in cfg.items():
+        if not isinstance(v, dict):
+            emit(k, v, top.get(k))
+    for name, section in cfg.items():
+        if isinstance(section, dict):
+            lines += ["", f"[{name}]"]
+            fields = schema.get(name, {})
+            for k, v in section.items():
+                emit(k, v, fields.get(k))
     return "\n".join(lines) + "\n"
 
 
@@ -263,6 +329,8 @@ def _toml_value(v: Any) -> str:
         return str(v)
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 

@@ -25,6 +25,17 @@ def split_mesh(count: int, axis: str) -> jax.sharding.Mesh | None:
     return None if n == 1 else jax.sharding.Mesh(devices[:n], (axis,))
 
 
+def on_default_device(tree: Any) -> Any:
+    """``tree``'s arrays committed to the default device.
+
+    A jit caches one program per argument placement, and "committed" (placed by
+    ``device_put`` or computed from committed arrays) is part of the placement:
+    the trainer commits its state once, so generation 2 reuses generation 1's
+    programs.
+    """
+    return jax.device_put(tree, jax.devices()[0])
+
+
 def call_placed(compiled: Any, *args: Any) -> Any:
     """Run an AOT-``compiled`` call with ``args`` moved to the layout it was compiled
     for; its results come back on the default device.
@@ -34,4 +45,4 @@ def call_placed(compiled: Any, *args: Any) -> Any:
     one device. On a CPU the moves are copies between host devices.
     """
     placed = jax.device_put(args, compiled.input_shardings[0])
-    return jax.device_put(compiled(*placed), jax.devices()[0])
+    return on_default_device(compiled(*placed))

@@ -151,7 +151,7 @@ def _episode_draws(
 ) -> tuple[jax.Array, jax.Array]:
     """Start angle [] and per-step uniforms [max_steps] of one numbered episode."""
     start_key, step_key = jax.random.split(jax.random.fold_in(base_key, episode))
-    _, start = task.reset(start_key, env)
+    _, start = task.reset_state(start_key, env)
     return start.theta, jax.random.uniform(step_key, (env.max_steps,), jnp.float32)
 
 
@@ -206,7 +206,7 @@ def train_learner(
         def step(i, c):
             table, pending, s, old_index, action, ret, done = c
             table = _apply(table, pending)
-            _, s2, reward, terminated, _, _ = task.step_env(s, action, env)
+            _, s2, reward, terminated, _, _ = task.advance(s, action, env)
             index = state_index(s2.theta, s2.theta_dot)
             row = jax.lax.dynamic_slice(table, (index,), (NUM_ACTIONS,))
             best = jnp.maximum(jnp.maximum(row[0], row[1]), row[2])
@@ -317,7 +317,7 @@ def greedy_rollout(
 
     def body(carry, u):
         s, action = carry
-        _, s2, reward, _, _, info = task.step_env(s, action, env)
+        _, s2, reward, _, _, info = task.advance(s, action, env)
         row = jax.lax.dynamic_slice(
             table, (state_index(s2.theta, s2.theta_dot),), (NUM_ACTIONS,)
         )

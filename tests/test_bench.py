@@ -44,7 +44,7 @@ def _jax_rollout(state, actions, params):
     """``step_env`` over ``actions``: physics states, rewards, strikes, falls."""
 
     def body(s, a):
-        _, s2, r, term, _, info = task.step_env(s, a, params)
+        _, s2, r, term, _, info = task.advance(s, a, params)
         return s2, (s2.physics, r, info["strike"], term)
 
     return jax.lax.scan(body, state, jnp.asarray(actions, jnp.int32))[1]
@@ -71,12 +71,12 @@ def _pre_strike():
 
 @pytest.mark.parametrize("start", ["reset", "pre_strike"])
 def test_numpy_peer_steps_like_jax_step_env(start):
-    """Same action sequence, float64: the peer's states match ``step_env`` to 1e-4."""
+    """Same action sequence, float64: the peer's states match ``advance`` to 1e-4."""
     rng = np.random.default_rng(1)
     actions = rng.integers(0, 6, 300)
     with jax.enable_x64(True):
         params = task.make_params(dtype="float64")
-        _, js = task.reset(jax.random.key(0), params)
+        _, js = task.reset_state(jax.random.key(0), params)
         ps = peer.reset()
         if start == "pre_strike":
             x = _pre_strike()

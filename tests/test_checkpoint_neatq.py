@@ -8,9 +8,9 @@ compilation cache (in .pytest_cache), so at most the two reference runs pay the
   killed with SIGKILL at a generation boundary, resumed, killed again in the
   middle of a generation and resumed to the end; another is stopped by SIGINT
   and resumed;
-- walker: 1.2 s episodes, so seed 2 solves in generation 3 (two selection
+- walker: 1.2 s episodes, so seed 2 solves in generation 2 (two selection
   groups, on two host devices when the machine has two cores). Copies of the run
-  are resumed with the checkpoints after generation 2 deleted (a kill then),
+  are resumed with the checkpoints after generation 1 deleted (a kill then),
   and with the outputs of the finished run deleted.
 
 Each resumed run must equal its uninterrupted reference: metrics.jsonl and
@@ -27,7 +27,6 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from types import SimpleNamespace
 from typing import NamedTuple
 
 import jax
@@ -40,7 +39,6 @@ from _resume import metrics_lines as _lines
 from neatq_jax import experiments
 from neatq_jax import genome as G
 from neatq_jax.checkpoint import Checkpointer, checkpoint_steps
-from neatq_jax.experiments import neatq_common as NC
 from neatq_jax.rundir import RunDir
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,16 +48,16 @@ PENDULUM = [
     *("--set", f"neatq.generations={GENS}"),
     *("--set", "neatq.episodes_per_individual=8"),  # ≈0.3 s generations
 ]
-WALKER_CUT = 2  # the walker copy resumed as if killed after this generation
+WALKER_CUT = 1  # the walker copy resumed as if killed after this generation
 WALKER = [
     str(ROOT / "configs" / "walker_neatq.toml"),
     *("--set", "neat.pop_size=16", "--set", "neatq.episodes_per_individual=2"),
     *("--set", "neatq.lanes=8", "--set", "neatq.generations=6"),
     *("--set", "walker.episode_seconds=1.2"),
-    *("--seed", "2"),  # solves in generation 3 (seeds 0-5: 1, -, 3, -, 1, 3)
+    *("--seed", "2"),  # solves in generation 2
 ]
 OUTPUTS = ("summary.json", "solution.json", "trajectory.csv", "solving_episode.csv")
-WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s"}
+WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s", "greedy_test_s"}
 
 
 def _saved(step: int) -> Callable[[Path], bool]:
@@ -251,7 +249,7 @@ def test_sigint_saves_a_checkpoint_exits_130_and_resume_completes(runs):
     stopped_at = stopped.steps[-1]
     assert 2 <= stopped_at < GENS
     assert last == (
-        f"neatq: stopped by SIGINT after generation {stopped_at}/{GENS}; checkpoint "
+        f"neatq: stopped by SIGINT after {stopped_at}/{GENS} generations; checkpoint "
         f"saved; continue with: neatq train --resume {run}"
     )
     assert resumed.returncode == 0, resumed.stderr
@@ -266,7 +264,7 @@ def test_resume_of_a_solving_run_rewrites_its_solution(runs, name):
     reference = runs.base / "walker"
     summary = json.loads((reference / "summary.json").read_text())
     solved_in = summary["generation_solved"]
-    assert summary["solved"] and solved_in > WALKER_CUT  # 3 with this engine
+    assert summary["solved"] and solved_in > WALKER_CUT  # 2 with this engine
     assert checkpoint_steps(reference)[-1] == solved_in
     assert_same_run(runs.base / name, reference, solved_in)
     for output in OUTPUTS:
@@ -293,18 +291,14 @@ def _random_like(template, seed: int):
     return jax.tree.map(leaf, template)
 
 
-def _trainer_state(seed: int) -> dict:
-    """A random trainer state laid out as ``NC.initial_state`` lays it out."""
-    cfg, module = experiments.load(ROOT / "configs" / "smoke_pendulum_neatq.toml")
-    abstract = jax.eval_shape(G.init, jax.random.key(0), module.neat_of(cfg))
-    out = SimpleNamespace(  # the result's trace shapes: 400 steps × 3 fields
-        solved_trace=jax.ShapeDtypeStruct((400, 3), jnp.float32),
-        solved_return=jax.ShapeDtypeStruct((), jnp.float32),
-    )
-    neat_state = jax.tree.map(jnp.asarray, _random_like(abstract, seed))
-    state = NC.initial_state(neat_state, out)
+def _trainer_state(seed: int, run: RunDir) -> dict:
+    """A random trainer state laid out as the NEAT+Q program lays it out."""
+    cfg, exp = experiments.load(ROOT / "configs" / "smoke_pendulum_neatq.toml")
+    state = exp.program(cfg, run).initial_state()
+    state["neat"] = jax.tree.map(jnp.asarray, _random_like(state["neat"], seed))
     state["totals"] = {k: np.asarray(2**40 + seed, np.int64) for k in state["totals"]}
     state["solution"] = _random_like(state["solution"], seed + 1)
+    state["best"] = _random_like(state["best"], seed + 2)
     return state
 
 
@@ -312,12 +306,12 @@ def test_save_restore_round_trips_a_trainer_state_exactly(tmp_path):
     """The whole NeatState (int32, uint32 key data, bool, f32), int64 totals."""
     run = RunDir.create(tmp_path / "run")
     cfg = {"task": "t", "checkpoint": {"keep": 2, "every": 1}}
-    want = _trainer_state(1)
+    want = _trainer_state(1, run)
     assert isinstance(want["neat"], G.NeatState)
     with Checkpointer(run, cfg) as ckpt:
         ckpt.save(3, want, wall_time_s=2.5)
     with Checkpointer(run, cfg) as ckpt:
-        got = ckpt.restore_latest(_trainer_state(2))  # a template of other values
+        got = ckpt.restore_latest(_trainer_state(2, run))  # other values
     assert got.step == 3 and got.metadata["wall_time_s"] == 2.5
     assert isinstance(got.state["neat"], G.NeatState)
     assert isinstance(got.state["neat"].species, type(want["neat"].species))

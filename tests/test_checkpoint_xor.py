@@ -40,10 +40,11 @@ from neatq_jax.experiments import xor
 
 ROOT = Path(__file__).resolve().parents[1]
 GENS = 20
-SOLVED_IN = 15  # seed 19 of the smoke config
+SOLVED_IN = 15  # seed 19 of the smoke config, with the earlier ±2.5 initial weights
 CONFIG = [
     str(ROOT / "configs" / "smoke_xor.toml"),
     *("--seed", "19", "--set", f"xor.generations={GENS}"),
+    *("--set", "neat.init_weight_range=2.5"),
     *("--set", "checkpoint.every=2"),
 ]
 OUTPUTS = ("summary.json", "solution.json")
@@ -179,7 +180,6 @@ def test_reference_solves_with_checkpoints(runs):
     assert summary["solved"] and summary["generation_solved"] == SOLVED_IN
     assert summary["generations_run"] == SOLVED_IN
     assert checkpoint_steps(reference) == [12, 14, SOLVED_IN]  # every 2, keep 3
-    assert xor.RESUMABLE
 
 
 def test_sigkill_twice_then_resume_equals_uninterrupted(runs):
@@ -206,7 +206,7 @@ def test_sigint_and_sigterm_save_exit_130_143_and_resume(runs):
         assert at == session.lines_at_exit < SOLVED_IN, session  # saved at a stop
         last = session.stderr.strip().splitlines()[-1]
         assert last == (
-            f"neatq: stopped by {name} after generation {at}/{GENS}; checkpoint "
+            f"neatq: stopped by {name} after {at}/{GENS} generations; checkpoint "
             f"saved; continue with: neatq train --resume {run}"
         )
     assert resumed.returncode == 0, resumed.stderr

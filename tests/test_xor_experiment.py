@@ -21,7 +21,8 @@ METRIC_KEYS = {
 
 def test_xor_is_registered():
     """``task = "xor"`` resolves to the XOR experiment module."""
-    assert experiments.TASKS.get("xor") == "neatq_jax.experiments.xor"
+    assert experiments.BUILTIN.get("xor") == "neatq_jax.experiments.xor"
+    assert experiments.experiment_for("xor").name == "xor"
 
 
 def test_smoke_run_writes_run_dir(tmp_path, capsys):

@@ -1,102 +1,107 @@
-"""Experiment registry: ``task = "..."`` in a config picks one of these modules.
+"""Experiments: ``task = "..."`` in a config picks one.
 
-An experiment module exposes:
+- the thesis' own: ``pendulum_qtable`` (ch. 3), ``pendulum_neatq`` (ch. 4),
+  ``walker_neatq`` (ch. 5) and ``xor`` (NEAT's sanity check);
+- ``"gymnax:NAME"``: NEAT+Q on a registered gymnax environment with discrete
+  actions (``pip install "neatq-jax[gymnax]"``);
+- ``"package.module:attribute"``: NEAT+Q on a user's own task object that follows
+  the protocol of :mod:`neatq_jax.tasks.base`.
 
-- ``SCHEMA``: its config schema (see :mod:`neatq_jax.config`);
-- ``validate(cfg)``: cross-field checks that raise ``ConfigError``;
-- ``train(cfg, run, progress) -> dict``: runs it into a
-  :class:`~neatq_jax.rundir.RunDir` and returns the summary it wrote;
-- optionally ``evaluate(run) -> dict``: re-runs the evaluation of a finished run;
-- optionally ``RESUMABLE = True``: then ``train`` also takes ``resume=`` and
-  ``force=`` keywords and checkpoints its state (``neatq train --resume``).
+An experiment (:class:`Experiment`) has a config ``schema``, a ``validate(cfg)``
+that raises ``ConfigError`` before anything is written, a ``program(cfg, run,
+progress)`` that :func:`neatq_jax.training.train` runs, and ``evaluate(run, cfg,
+perturb)`` for ``neatq evaluate``.
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.resources
+from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
-from typing import Any
+from typing import Any, NamedTuple
 
 from neatq_jax import config as C
-from neatq_jax.genome.params import NeatParams, field_docs
 
-TASKS: dict[str, str] = {
+BUILTIN: dict[str, str] = {
     "pendulum_qtable": "neatq_jax.experiments.pendulum_qtable",
     "pendulum_neatq": "neatq_jax.experiments.pendulum_neatq",
     "walker_neatq": "neatq_jax.experiments.walker_neatq",
     "xor": "neatq_jax.experiments.xor",
 }
+TASK_FORMS = ("gymnax:NAME", "package.module:attribute")
 
 
-def top_fields(task: str) -> dict[str, C.Field]:
-    """The top-level fields every experiment shares: ``task`` and ``seed``."""
-    return {
-        "task": C.choice(task, tuple(TASKS), "which experiment this config runs"),
-        "seed": C.integer(0, "PRNG seed of the whole run", lo=0, hi=2**31 - 1),
-    }
+class Experiment(NamedTuple):
+    """One experiment's config schema, checks, training program and evaluation."""
+
+    name: str
+    schema: C.Schema
+    validate: Callable[[C.Config], None]
+    program: Callable[..., Any]
+    evaluate: Callable[..., dict[str, Any]]
+    neatq: bool = False  # a NEAT+Q experiment (evaluate --perturb applies)
 
 
-def checkpoint_section() -> dict[str, C.Field]:
-    """The ``[checkpoint]`` section every experiment shares."""
-    return {
-        "every": C.integer(1, "checkpoint every N generations (or chunks)", lo=1),
-        "keep": C.integer(3, "how many recent checkpoints to keep", lo=1),
-    }
+def _module_experiment(name: str) -> Experiment:
+    """The experiment of a built-in module (NEAT+Q ones export EXPERIMENT)."""
+    module = importlib.import_module(BUILTIN[name])
+    exp = getattr(module, "EXPERIMENT", None)
+    if exp is not None:
+        return Experiment(name, exp.schema, exp.validate, exp.program, exp.evaluate,
+                          neatq=True)
+    return Experiment(name, module.SCHEMA, module.validate, module.program,
+                      module.evaluate)
 
 
-def module_for(task: Any) -> ModuleType:
-    """Import the experiment module of ``task``; unknown names raise ConfigError."""
-    if not isinstance(task, str):
-        raise C.ConfigError(
-            "task: missing or not a string; one of " + ", ".join(sorted(TASKS))
-        )
-    if task not in TASKS:
-        raise C.ConfigError(
-            f"task: unknown task {task!r}{C.did_you_mean(task, TASKS)}; "
-            "one of " + ", ".join(sorted(TASKS))
-        )
-    return importlib.import_module(TASKS[task])
+def experiment_for(task: Any) -> Experiment:
+    """The experiment a config's ``task`` names; unknown names raise ConfigError."""
+    if not isinstance(task, str) or not task:
+        raise C.ConfigError("task: missing or not a string; one of "
+                            + ", ".join([*sorted(BUILTIN), *TASK_FORMS]))
+    if task in BUILTIN:
+        return _module_experiment(task)
+    if ":" in task:
+        from neatq_jax.experiments import custom
+
+        exp = custom.experiment(task)
+        return Experiment(task, exp.schema, exp.validate, exp.program, exp.evaluate,
+                          neatq=True)
+    raise C.ConfigError(
+        f"task: unknown task {task!r}{C.did_you_mean(task, BUILTIN)}; one of "
+        + ", ".join([*sorted(BUILTIN), *TASK_FORMS]))
 
 
-def load(
-    path: str | Path, overrides: list[str] | None = None, seed: int | None = None
-) -> tuple[C.Config, ModuleType]:
+def packaged_configs() -> dict[str, Path]:
+    """The configs that ship with the package, by name (file stem)."""
+    try:
+        files = importlib.resources.files("neatq_jax.configs")
+    except ModuleNotFoundError:
+        return {}
+    return {Path(f.name).stem: Path(str(f)) for f in files.iterdir()
+            if f.name.endswith(".toml")}
+
+
+def config_path(name: str | Path) -> Path:
+    """A config file: an existing path, or the name of a packaged config."""
+    path = Path(name)
+    if path.exists() or path.suffix == ".toml" or len(path.parts) > 1:
+        return path
+    known = packaged_configs()
+    if str(name) in known:
+        return known[str(name)]
+    raise C.ConfigError(f"config file not found: {name} (and no packaged config of "
+                        f"that name{C.did_you_mean(str(name), known)}; see neatq "
+                        "config --list)")
+
+
+def load(path: str | Path, overrides: list[str] | None = None,
+         seed: int | None = None) -> tuple[C.Config, Experiment]:
     """Read, override and validate a config file; return it with its experiment."""
-    raw = C.apply_overrides(C.read_toml(path), list(overrides or []))
+    raw = C.apply_overrides(C.read_toml(config_path(path)), list(overrides or []))
     if seed is not None:
         raw["seed"] = seed
-    module = module_for(raw.get("task"))
-    cfg = C.resolve(raw, module.SCHEMA)
-    module.validate(cfg)
-    return cfg, module
-
-
-FIXED_SIZES = ("n_inputs", "n_outputs")  # set by the task, not the config
-# Lower bounds beyond >= 0; NeatParams checks the size relations (n_max, c_max).
-INT_MINIMUM = {"pop_size": 2, "n_max": 1, "c_max": 1, "s_max": 1}
-
-
-def neat_section(defaults: NeatParams) -> dict[str, C.Field]:
-    """A ``[neat]`` config section with one field per `NeatParams` field."""
-    docs = field_docs()
-    fields: dict[str, C.Field] = {}
-    for name, doc in docs.items():
-        if name in FIXED_SIZES:
-            continue
-        value = getattr(defaults, name)
-        if isinstance(value, int):
-            fields[name] = C.integer(value, doc, lo=INT_MINIMUM.get(name, 0))
-        elif name.startswith("p_"):
-            fields[name] = C.probability(value, doc)
-        else:
-            fields[name] = C.real(value, doc, lo=0.0)
-    return fields
-
-
-def neat_params(section: dict[str, Any], n_inputs: int, n_outputs: int) -> NeatParams:
-    """`NeatParams` from a resolved ``[neat]`` section; bad values → ConfigError."""
-    try:
-        return NeatParams(n_inputs=n_inputs, n_outputs=n_outputs, **section)
-    except ValueError as err:
-        raise C.ConfigError(f"neat: {err}") from None
+    exp = experiment_for(raw.get("task"))
+    cfg = C.resolve(raw, exp.schema)
+    exp.validate(cfg)
+    return cfg, exp

@@ -24,9 +24,8 @@ import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import qtable as Q
-from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted, Session
 from neatq_jax.devices import call_placed
-from neatq_jax.experiments import checkpoint_section, top_fields
+from neatq_jax.experiments.sections import checkpoint_section, top_fields
 from neatq_jax.physics import pendulum as phys
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
@@ -79,8 +78,8 @@ SCHEMA = {
 }
 
 
-def validate(cfg: C.Config) -> None:
-    """Cross-field checks: the torque must be below m g L d (so it must swing up)."""
+def validate_pendulum(cfg: C.Config) -> None:
+    """The torque must be below m g L d (so the pendulum must swing up)."""
     p = cfg["pendulum"]
     hold = p["mass"] * p["gravity"] * p["length"] * p["com_fraction"]
     if p["max_torque"] >= hold:
@@ -88,6 +87,18 @@ def validate(cfg: C.Config) -> None:
             f"pendulum.max_torque: must be below m·g·L·d = {hold:.4g} N m so the "
             f"pendulum has to swing up, got {p['max_torque']}"
         )
+
+
+def validate(cfg: C.Config) -> None:
+    """The pendulum, and sizes that fit a machine (learners, episodes)."""
+    validate_pendulum(cfg)
+    q = cfg["qlearning"]
+    if q["num_learners"] > MAX_LEARNERS:
+        raise C.ConfigError(f"qlearning.num_learners: at most {MAX_LEARNERS}, got "
+                            f"{q['num_learners']}")
+    if q["episodes"] > MAX_EPISODES:
+        raise C.ConfigError(f"qlearning.episodes: at most {MAX_EPISODES:.0e}, got "
+                            f"{q['episodes']}")
 
 
 def env_params(cfg: C.Config) -> task.EnvParams:
@@ -177,169 +188,159 @@ def _write_trajectory(run: RunDir, rollouts: Q.Rollout, dt: float) -> None:
     )
 
 
-RESUMABLE = True  # train() takes resume=/force= (``neatq train --resume``)
-
-# Fields of summary.json and of each metrics.jsonl line that measure time; all
-# others are bit-identical between a resumed and an uninterrupted run.
 WALL_TIME_FIELDS = ("wall_time_s", "compile_time_s", "env_steps_per_s")
+# A larger table set or run is a typo, not a plan (see validate_sizes).
+MAX_LEARNERS, MAX_EPISODES = 4096, 10**10
 
 
-def initial_state(cfg: C.Config) -> dict[str, Any]:
-    """The trainer state before episode 1: the checkpointed pytree.
+class QTableProgram:
+    """The tabular learners as a :class:`~neatq_jax.training.Program`.
 
-    ``tables`` [R, TABLE_SIZE] f32, ``keys`` [R, 2] uint32 (key data),
-    ``episodes`` and ``env_steps`` int64 [] (numpy, so no int32 overflow).
+    One step is one compiled chunk of ``chunk_episodes`` episodes for all R
+    learners; the trainer state is :meth:`initial_state`'s. Chunking is
+    deterministic in (state, first episode), so a resumed run equals an
+    uninterrupted one except :data:`WALL_TIME_FIELDS`.
     """
-    learners = Q.init_learners(
-        jax.random.key(cfg["seed"]), cfg["qlearning"]["num_learners"]
-    )
-    return {
-        "tables": learners.tables,
-        "keys": learners.keys,
-        "episodes": np.zeros((), np.int64),
-        "env_steps": np.zeros((), np.int64),
-    }
 
+    unit = "chunks"
+    wall_time_fields = WALL_TIME_FIELDS
 
-def train(
-    cfg: C.Config,
-    run: RunDir,
-    progress: Progress,
-    *,
-    resume: bool = False,
-    force: bool = False,
-) -> dict[str, Any]:
-    """Train, evaluate and write the run directory; return the summary.
+    def __init__(self, cfg: C.Config, run: RunDir, progress: Progress | None = None):
+        self.cfg, self.run = cfg, run
+        self.env, self.qp = env_params(cfg), q_params(cfg)
+        q = cfg["qlearning"]
+        self.episodes, self.num_learners = q["episodes"], q["num_learners"]
+        self.chunk = min(q["chunk_episodes"], self.episodes)
+        self.total = -(-self.episodes // self.chunk)
+        self._compiled: dict[int, Any] = {}
+        self.mesh = Q.learner_mesh(self.num_learners)  # learners split over cores
+        if self.mesh is not None and progress is not None:
+            progress.message(f"neatq: {self.num_learners} learners over "
+                             f"{self.mesh.size} devices")
 
-    Checkpoints go to ``run/checkpoints`` after every ``checkpoint.every``
-    chunks (step = chunks done; step 0 is the initial state) and after the last.
-    With ``resume`` the latest good checkpoint is restored and training goes on
-    from there; chunking is deterministic in (state, first episode), so the
-    result equals an uninterrupted run's except :data:`WALL_TIME_FIELDS`.
-    ``force`` accepts a config that differs from the checkpoint's.
-    """
-    env, qp = env_params(cfg), q_params(cfg)
-    q = cfg["qlearning"]
-    total, num_learners = q["episodes"], q["num_learners"]
-    chunk = min(q["chunk_episodes"], total)
-    state = initial_state(cfg)
-    compiled: dict[int, Any] = {}
-    mesh = Q.learner_mesh(num_learners)  # learners split over the cores
-    if mesh is not None:
-        progress.message(f"neatq: {num_learners} learners over {mesh.size} devices")
-    with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
-        session = Session(ckpt, stop, run)
-        step, state = session.begin(
-            state, resume=resume, force=force, progress=progress,
-            describe=lambda _, st: f"{int(st['episodes'])}/{total} episodes",
-        )  # fmt: skip
+    def initial_state(self) -> dict[str, Any]:
+        """Before episode 1: ``tables`` [R, TABLE_SIZE] f32, ``keys`` [R, 2] uint32
+        (key data), ``episodes`` and ``env_steps`` int64 [] (numpy: no overflow)."""
+        learners = Q.init_learners(jax.random.key(self.cfg["seed"]),
+                                   self.num_learners)
+        return {"tables": learners.tables, "keys": learners.keys,
+                "episodes": np.zeros((), np.int64),
+                "env_steps": np.zeros((), np.int64)}
+
+    def done(self, state: dict[str, Any]) -> bool:
+        """Never before the last chunk."""
+        return False
+
+    def describe(self, step: int, state: dict[str, Any]) -> str:
+        """``e/E episodes``."""
+        return f"{int(state['episodes'])}/{self.episodes} episodes"
+
+    def checkpoint_meta(self, state: dict[str, Any]) -> dict[str, Any]:
+        """Nothing beyond the loop's own metadata."""
+        return {}
+
+    def bar(self, step: int, state: dict[str, Any]) -> tuple[int, int, str]:
+        """Episodes done of every learner's total."""
+        return int(state["episodes"]), self.episodes, "episodes"
+
+    def note(self, record: dict[str, Any]) -> str:
+        """Episodes done, mean return and speed."""
+        return (f"{record['episodes']} episodes  return {record['mean_return']:8.2f}"
+                f"  {record['env_steps_per_s'] / 1e6:5.2f} M steps/s")
+
+    def _chunk_fn(self, n: int, learners: Q.Learners, first: int) -> Any:
+        """The compiled chunk of ``n`` episodes (at most two shapes: the chunk
+        and the remainder)."""
+        if n not in self._compiled:
+            # Lowered from shapes: restored arrays may sit on one device only.
+            shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype),
+                                  learners)
+            self._compiled[n] = _train_chunk.lower(
+                shapes, jnp.int32(first), n, self.env, self.qp, self.mesh).compile()
+        return self._compiled[n]
+
+    def run_step(self, state: dict[str, Any], step: int
+                 ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Chunk ``step``: the next ``chunk_episodes`` episodes of every learner."""
+        done = int(state["episodes"])
+        n = min(self.chunk, self.episodes - done)
         learners = Q.Learners(state["tables"], state["keys"])
-        done, env_steps = int(state["episodes"]), int(state["env_steps"])
+        compiled = self._chunk_fn(n, learners, done + 1)
+        t0 = time.perf_counter()
+        learners, stats = call_placed(compiled, learners, jnp.int32(done + 1))
+        stats = jax.tree.map(np.asarray, stats)  # blocks until the chunk is done
+        seconds = time.perf_counter() - t0
+        steps = int(stats.length.sum())
+        env_steps = int(state["env_steps"]) + steps
+        state = {"tables": learners.tables, "keys": learners.keys,
+                 "episodes": np.asarray(done + n, np.int64),
+                 "env_steps": np.asarray(env_steps, np.int64)}
+        record = {
+            "episodes": done + n,
+            "mean_return": float(stats.episode_return.mean()),
+            "mean_length": float(stats.length.mean()),
+            "terminated_fraction": float(stats.terminated.mean()),
+            "env_steps": env_steps,
+            "env_steps_per_s": steps / seconds,
+        }
+        return state, record
 
-        def snapshot() -> dict[str, Any]:
-            """The trainer state now, as :func:`initial_state` lays it out."""
-            return {
-                "tables": learners.tables,
-                "keys": learners.keys,
-                "episodes": np.asarray(done, np.int64),
-                "env_steps": np.asarray(env_steps, np.int64),
-            }
-
-        def stop_here() -> Interrupted:
-            """Save the last complete chunk and build the stop to raise."""
-            return session.interrupt(
-                step, snapshot(), f"after {done}/{total} episodes (chunk {step})"
-            )
-
-        progress.start(total, "episodes")
-        while done < total:
-            if stop.requested:  # arrived before the first chunk
-                raise stop_here()
-            n = min(chunk, total - done)
-            t0 = time.perf_counter()
-            if n not in compiled:  # at most two shapes: the chunk and the remainder
-                # Lowered from shapes: restored arrays may sit on one device only.
-                shapes = jax.tree.map(
-                    lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), learners
-                )
-                compiled[n] = _train_chunk.lower(
-                    shapes, jnp.int32(done + 1), n, env, qp, mesh
-                ).compile()
-                session.compile_s += time.perf_counter() - t0
-                t0 = time.perf_counter()
-            learners, stats = call_placed(compiled[n], learners, jnp.int32(done + 1))
-            stats = jax.tree.map(np.asarray, stats)  # blocks until the chunk is done
-            chunk_s = time.perf_counter() - t0
-            done += n
-            step += 1
-            steps = int(stats.length.sum())
-            env_steps += steps
-            record = {
-                "episodes": done,
-                "mean_return": float(stats.episode_return.mean()),
-                "mean_length": float(stats.length.mean()),
-                "terminated_fraction": float(stats.terminated.mean()),
-                "env_steps": env_steps,
-                "env_steps_per_s": steps / chunk_s,
-                "wall_time_s": session.wall(),
-            }
-            run.append_metrics(record)  # before the save: it records the length
-            if stop.requested:
-                raise stop_here()
-            session.save(step, snapshot())
-            progress.update(
-                done,
-                f"return {record['mean_return']:8.2f}  "
-                f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s",
-            )
-        session.save(step, snapshot(), force=True)
-    train_s, compile_s = session.wall(), session.compile_time()
-    progress.finish()
-
-    tables = np.asarray(learners.tables)
-    per_learner, rollouts = evaluate_tables(tables, np.asarray(learners.keys), env, qp)
-    run.write_npy(
-        "qtable.npy",
-        tables.reshape(num_learners, Q.ANGLE_BINS, Q.VELOCITY_BINS, Q.NUM_ACTIONS),
-    )
-    run.write_npy("learner_keys.npy", np.asarray(learners.keys))
-    _write_trajectory(run, rollouts, env.dt)
-    summary = {
-        "task": "pendulum_qtable",
-        "episodes_per_learner": total,
-        "dt_s": env.dt,
-        "steps_per_episode": env.max_steps,
-        **_aggregate(per_learner),
-        "per_learner": per_learner,
-        "env_steps": env_steps,
-        "step_slots": total * env.max_steps * num_learners,
-        "wall_time_s": train_s,
-        "compile_time_s": compile_s,
-        "env_steps_per_s": env_steps / max(train_s - compile_s, 1e-9),
-        "thesis": THESIS,
-        # Apply to summary.json and to every metrics.jsonl line.
-        "wall_time_fields": list(WALL_TIME_FIELDS),
-    }
-    run.write_json("summary.json", summary)
-    return summary
+    def finish(self, state: dict[str, Any], steps: int, timing: dict[str, float]
+               ) -> dict[str, Any]:
+        """Greedy rollouts of every learner; the tables and trajectories."""
+        env, run = self.env, self.run
+        tables, keys = np.asarray(state["tables"]), np.asarray(state["keys"])
+        per_learner, rollouts = evaluate_tables(tables, keys, env, self.qp)
+        run.write_npy("qtable.npy", tables.reshape(
+            self.num_learners, Q.ANGLE_BINS, Q.VELOCITY_BINS, Q.NUM_ACTIONS))
+        run.write_npy("learner_keys.npy", keys)
+        _write_trajectory(run, rollouts, env.dt)
+        env_steps = int(state["env_steps"])
+        busy = timing["wall_time_s"] - timing["compile_time_s"]
+        return {
+            "task": "pendulum_qtable",
+            "episodes_per_learner": self.episodes,
+            "dt_s": env.dt,
+            "steps_per_episode": env.max_steps,
+            **_aggregate(per_learner),
+            "per_learner": per_learner,
+            "env_steps": env_steps,
+            "step_slots": self.episodes * env.max_steps * self.num_learners,
+            "env_steps_per_s": env_steps / max(busy, 1e-9),
+            "thesis": THESIS,
+        }
 
 
-def evaluate(run: RunDir) -> dict[str, Any]:
+def evaluate(run: RunDir, cfg: C.Config, perturb: int) -> dict[str, Any]:
     """Re-run the greedy rollouts from a finished run's saved tables."""
-    from neatq_jax.experiments import load
-
-    cfg, _ = load(run.file("config.toml"))
+    del perturb  # the tabular learner is judged from rest only
     env, qp = env_params(cfg), q_params(cfg)
+    r = cfg["qlearning"]["num_learners"]
+    tables = _load_npy(run, "qtable.npy", (r, Q.ANGLE_BINS, Q.VELOCITY_BINS,
+                                           Q.NUM_ACTIONS), np.float32)
+    keys = _load_npy(run, "learner_keys.npy", (r, 2), np.uint32)
+    per_learner, _ = evaluate_tables(tables.reshape(r, -1), keys, env, qp)
+    return {"task": "pendulum_qtable", **_aggregate(per_learner),
+            "per_learner": per_learner}
+
+
+def _load_npy(run: RunDir, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+    """A saved array of the expected shape and dtype, or a one-line error."""
+    path = run.file(name)
     try:
-        tables = np.load(run.file("qtable.npy"))
-        keys = np.load(run.file("learner_keys.npy"))
-    except OSError:
-        raise C.ConfigError(
-            f"{run.path}: no saved table (qtable.npy); did the run finish?"
-        ) from None
-    per_learner, _ = evaluate_tables(tables.reshape(tables.shape[0], -1), keys, env, qp)
-    return {
-        "task": "pendulum_qtable",
-        **_aggregate(per_learner),
-        "per_learner": per_learner,
-    }
+        array = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise C.ConfigError(f"{run.path}: no {name}; did the run finish?") from None
+    except (OSError, ValueError, EOFError) as err:
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise C.ConfigError(f"{path}: unreadable ({reason})") from None
+    if array.shape != shape or array.dtype != dtype:
+        raise C.ConfigError(f"{path}: holds {array.dtype} {list(array.shape)}, "
+                            f"expected {np.dtype(dtype)} {list(shape)}")
+    return array
+
+
+def program(cfg: C.Config, run: RunDir, progress: Progress | None = None
+            ) -> QTableProgram:
+    """The training program of a validated config."""
+    return QTableProgram(cfg, run, progress)

@@ -18,7 +18,6 @@ an uninterrupted run except :data:`WALL_TIME_FIELDS`.
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import jax
@@ -27,14 +26,13 @@ import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import genome as G
-from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted, Session
-from neatq_jax.experiments import (
+from neatq_jax.experiments.sections import (
     checkpoint_section,
     neat_params,
     neat_section,
     top_fields,
 )
-from neatq_jax.genome.io import genome_from_json, genome_to_json
+from neatq_jax.genome.io import genome_to_json, node_names
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
 
@@ -55,6 +53,8 @@ SCHEMA = {
 def validate(cfg: C.Config) -> None:
     """Cross-field checks of the ``[neat]`` sizes and probabilities."""
     params(cfg)
+    if cfg["neat"]["pop_size"] > 1_000_000:
+        raise C.ConfigError("neat.pop_size: at most 1,000,000")
 
 
 def params(cfg: C.Config) -> G.NeatParams:
@@ -102,8 +102,6 @@ def _generation_record(gen: int, metrics: dict[str, Any], n_solved: int) -> dict
 _fitness = jax.jit(xor_fitness, static_argnums=1)
 _outputs = jax.jit(xor_outputs, static_argnums=1)
 
-RESUMABLE = True  # train() takes resume=/force= (``neatq train --resume``)
-
 # Fields of summary.json and of each metrics.jsonl line that measure time; all
 # others are bit-identical between a resumed and an uninterrupted run.
 WALL_TIME_FIELDS = ("wall_time_s", "compile_time_s")
@@ -114,151 +112,123 @@ def _genome(pop: G.Population, index: int) -> G.Genome:
     return jax.device_get(G.take(pop, index))
 
 
-def initial_state(cfg: C.Config) -> dict[str, Any]:
-    """The trainer state before generation 1: the checkpointed pytree.
+class XorProgram:
+    """NEAT on XOR as a :class:`~neatq_jax.training.Program`: a step is a
+    generation; ``tell`` draws from the key in the NeatState, so a resumed run
+    equals an uninterrupted one except :data:`WALL_TIME_FIELDS`."""
 
-    ``neat`` is the whole :class:`~neatq_jax.genome.NeatState` (its key data
-    drives every ``tell``); ``best`` the best network seen so far (``fitness``
-    float64 [], −1 before generation 1, and its ``genome``, numpy); ``solution``
-    the solving network (``generation`` int64 [], 0 until one solves, then its
-    ``fitness`` and ``genome``). Fixed shapes, so one restore template fits every
-    checkpoint of a run.
-    """
-    neat = G.init(jax.random.key(cfg["seed"]), params(cfg))
-    first = _genome(G.ask(neat), 0)
-    return {
-        "neat": neat,
-        "best": {"fitness": np.asarray(-1.0, np.float64), "genome": first},
-        "solution": {
-            "generation": np.zeros((), np.int64),
-            "fitness": np.zeros((), np.float64),
-            "genome": jax.tree.map(np.zeros_like, first),
-        },
-    }
+    unit = "generations"
+    wall_time_fields = WALL_TIME_FIELDS
 
+    def __init__(self, cfg: C.Config, run: RunDir, progress: Progress | None = None):
+        self.cfg, self.run, self.p = cfg, run, params(cfg)
+        self.total = cfg["xor"]["generations"]
 
-def train(
-    cfg: C.Config,
-    run: RunDir,
-    progress: Progress,
-    *,
-    resume: bool = False,
-    force: bool = False,
-) -> dict[str, Any]:
-    """Evolve until solved or out of generations; write the run directory.
+    def initial_state(self) -> dict[str, Any]:
+        """Before generation 1: ``neat`` the whole NeatState; ``best`` the best
+        network so far (``fitness`` float64 [], −1 before generation 1, and its
+        ``genome``); ``solution`` the solving network (``generation`` int64 [], 0
+        until one solves, then its ``fitness`` and ``genome``). Fixed shapes.
 
-    ``wall_time_s`` is the evolution after compilation (``compile_time_s``),
-    over all sessions of a resumed run. Checkpoints go to ``run/checkpoints``
-    after every ``checkpoint.every`` generations (step = generations done; step
-    0 is the initial state) and after the last one (the solving one, if any).
-    With ``resume`` the latest good checkpoint is restored and evolution goes on
-    with the next generation; ``tell`` draws from the key in the NeatState, so
-    the result equals an uninterrupted run's except :data:`WALL_TIME_FIELDS`.
-    ``force`` accepts a config that differs from the checkpoint's.
-    """
-    p = params(cfg)
-    generations = cfg["xor"]["generations"]
-    t0 = time.perf_counter()
-    state = initial_state(cfg)
-    # Compile once up front (tell is pure, the result is discarded) so that
-    # wall_time_s measures evolution only.
-    neat = state["neat"]
-    jax.block_until_ready(G.tell(neat, _fitness(G.ask(neat), p)[0], None, p))
-    compile_s = time.perf_counter() - t0
-    with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
-        session = Session.for_generations(
-            ckpt, stop, run, lambda: state["solution"]["generation"],
-            compile_s=compile_s
-        )
-        gen, state = session.begin_generations(
-            state, generations, resume=resume, force=force, progress=progress
-        )
+        Compiles ``tell`` and the fitness once (the result is discarded), so the
+        per-generation times measure evolution only.
+        """
+        neat = G.init(jax.random.key(self.cfg["seed"]), self.p)
+        jax.block_until_ready(G.tell(neat, _fitness(G.ask(neat), self.p)[0], None,
+                                     self.p))
+        first = _genome(G.ask(neat), 0)
+        return {
+            "neat": neat,
+            "best": {"fitness": np.asarray(-1.0, np.float64), "genome": first},
+            "solution": {
+                "generation": np.zeros((), np.int64),
+                "fitness": np.zeros((), np.float64),
+                "genome": jax.tree.map(np.zeros_like, first),
+            },
+        }
 
-        def stop_here() -> Interrupted:
-            """Save the last complete generation and build the stop to raise."""
-            return session.stop_after_generation(gen, state, generations)
+    def done(self, state: dict[str, Any]) -> bool:
+        """Solved."""
+        return bool(int(state["solution"]["generation"]))
 
-        progress.start(generations, "generations")
-        while gen < generations and not int(state["solution"]["generation"]):
-            if stop.requested:  # arrived before the first generation
-                raise stop_here()
-            gen += 1
-            pop = G.ask(state["neat"])
-            fitness, solved = _fitness(pop, p)
-            neat, metrics = G.tell(state["neat"], fitness, None, p)
-            metrics = {k: v.item() for k, v in jax.device_get(metrics).items()}
-            solved = np.asarray(solved)
-            best, solution = state["best"], state["solution"]
-            if metrics["best_fitness"] > float(best["fitness"]):
-                best = {
-                    "fitness": np.asarray(metrics["best_fitness"], np.float64),
-                    "genome": _genome(pop, metrics["best_index"]),
-                }
-            if solved.any():
-                f = np.where(solved, np.asarray(fitness), -np.inf)
-                solution = {
-                    "generation": np.asarray(gen, np.int64),
-                    "fitness": np.asarray(float(f.max()), np.float64),
-                    "genome": _genome(pop, int(np.argmax(f))),
-                }
-            state = {"neat": neat, "best": best, "solution": solution}
-            run.append_metrics(  # before the save: it records the length
-                {
-                    **_generation_record(gen, metrics, int(solved.sum())),
-                    "wall_time_s": session.wall(),
-                }
-            )
-            if stop.requested:
-                raise stop_here()
-            # A solving generation ends the run: always save it (the record).
-            session.save(gen, state, force=bool(solved.any()))
-            progress.update(
-                gen,
-                f"best {metrics['best_fitness']:6.3f}  species {metrics['species']:3d}",
-            )
-        session.save(gen, state, force=True)
-    wall_s, compile_s = session.wall(), session.compile_time()
-    progress.finish()
-    solved = bool(state["solution"]["generation"])
-    record = state["solution"] if solved else state["best"]
-    fitness, genome = float(record["fitness"]), record["genome"]
-    outputs = np.asarray(_outputs(G.stack([genome]), p))
-    summary = {
-        "task": "xor",
-        "solved": solved,
-        "generation_solved": gen if solved else None,
-        "generations_run": gen,
-        "pop_size": p.pop_size,
-        "evaluations": gen * p.pop_size,
-        "hidden_nodes": int(G.num_hidden(genome)),
-        "enabled_connections": int(G.num_enabled(genome)),
-        "fitness": fitness,
-        "outputs": [float(o) for o in outputs[0]],
-        "wall_time_s": wall_s,
-        "compile_time_s": compile_s,
-        # Apply to summary.json and to every metrics.jsonl line.
-        "wall_time_fields": list(WALL_TIME_FIELDS),
-    }
-    run.write_json("solution.json", genome_to_json(genome))
-    run.write_json("summary.json", summary)
-    return summary
+    def describe(self, step: int, state: dict[str, Any]) -> str:
+        """``g/G generations``."""
+        return f"{step}/{self.total} generations"
+
+    def checkpoint_meta(self, state: dict[str, Any]) -> dict[str, Any]:
+        """The solving generation, if any."""
+        return {"solved_generation": int(state["solution"]["generation"]) or None}
+
+    def bar(self, step: int, state: dict[str, Any]) -> tuple[int, int, str]:
+        """Generations."""
+        return step, self.total, "generations"
+
+    def note(self, record: dict[str, Any]) -> str:
+        """Best fitness and species."""
+        return f"best {record['best_fitness']:6.3f}  species {record['species']:3d}"
+
+    def run_step(self, state: dict[str, Any], gen: int
+                 ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Generation ``gen``: evaluate, record, reproduce."""
+        pop = G.ask(state["neat"])
+        fitness, solved = _fitness(pop, self.p)
+        ids, sizes = G.species_sizes(state["neat"])
+        neat, metrics = G.tell(state["neat"], fitness, None, self.p)
+        metrics = {k: v.item() for k, v in jax.device_get(metrics).items()}
+        solved = np.asarray(solved)
+        best, solution = state["best"], state["solution"]
+        if metrics["best_fitness"] > float(best["fitness"]):
+            best = {"fitness": np.asarray(metrics["best_fitness"], np.float64),
+                    "genome": _genome(pop, metrics["best_index"])}
+        if solved.any():
+            f = np.where(solved, np.asarray(fitness), -np.inf)
+            solution = {"generation": np.asarray(gen, np.int64),
+                        "fitness": np.asarray(float(f.max()), np.float64),
+                        "genome": _genome(pop, int(np.argmax(f)))}
+        record = {**_generation_record(gen, metrics, int(solved.sum())),
+                  "species_ids": ids, "species_sizes": sizes}
+        return {"neat": neat, "best": best, "solution": solution}, record
+
+    def finish(self, state: dict[str, Any], steps: int, timing: dict[str, float]
+               ) -> dict[str, Any]:
+        """``solution.json`` (the solving or best network) and the summary."""
+        solved = self.done(state)
+        record = state["solution"] if solved else state["best"]
+        fitness, genome = float(record["fitness"]), record["genome"]
+        outputs = np.asarray(_outputs(G.stack([genome]), self.p))
+        names = node_names(self.p, ("x1", "x2"), ("xor",))
+        self.run.write_json("solution.json", {
+            "format": 1, "task": "xor", "kind": "solution" if solved else "best",
+            "solved": solved, "generation": int(state["solution"]["generation"])
+            if solved else None, "fitness": fitness, "inputs": ["x1", "x2"],
+            "actions": ["xor"], **genome_to_json(genome, names)})
+        return {
+            "task": "xor",
+            "solved": solved,
+            "generation_solved": steps if solved else None,
+            "generations_run": steps,
+            "pop_size": self.p.pop_size,
+            "evaluations": steps * self.p.pop_size,
+            "hidden_nodes": int(G.num_hidden(genome)),
+            "enabled_connections": int(G.num_enabled(genome)),
+            "fitness": fitness,
+            "outputs": [float(o) for o in outputs[0]],
+        }
 
 
-def evaluate(run: RunDir) -> dict[str, Any]:
+def program(cfg: C.Config, run: RunDir, progress: Progress | None = None
+            ) -> XorProgram:
+    """The training program of a validated config."""
+    return XorProgram(cfg, run, progress)
+
+
+def evaluate(run: RunDir, cfg: C.Config, perturb: int) -> dict[str, Any]:
     """Re-evaluate a finished run's saved genome on the four patterns."""
-    import json
+    from neatq_jax.experiments.artefacts import genome_of, read_network
 
-    from neatq_jax.experiments import load
-
-    cfg, _ = load(run.file("config.toml"))
+    del perturb
     p = params(cfg)
-    try:
-        data = json.loads(run.file("solution.json").read_text())
-    except OSError:
-        raise C.ConfigError(
-            f"{run.path}: no solution.json; did the run finish?"
-        ) from None
-    pop = G.stack([genome_from_json(data, p)])
+    pop = G.stack([genome_of(read_network(run), p, run)])
     fitness, solved = jax.device_get(xor_fitness(pop, p))
     return {
         "task": "xor",

@@ -4,7 +4,15 @@ No physics and no RL live here. See `layout` for the array layout, `network` for
 the relaxation forward pass and `evolve` for the public entry points.
 """
 
-from neatq_jax.genome.evolve import EvolveResult, NeatState, ask, evolve, init, tell
+from neatq_jax.genome.evolve import (
+    EvolveResult,
+    NeatState,
+    ask,
+    evolve,
+    init,
+    species_sizes,
+    tell,
+)
 from neatq_jax.genome.innovation import InnovationRecord
 from neatq_jax.genome.layout import (
     INNOV_UNUSED,
@@ -64,6 +72,7 @@ __all__ = [
     "num_hidden",
     "output_slots",
     "relax",
+    "species_sizes",
     "stack",
     "take",
     "tell",

@@ -245,6 +245,16 @@ def _is_typed(key: jax.Array) -> bool:
     return jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
 
 
+def species_sizes(state: NeatState) -> tuple[list[int], list[int]]:
+    """Global ids and member counts of the species of ``state``'s population,
+    as host lists (for reports)."""
+    of = np.asarray(state.species_of)
+    ident = np.asarray(state.species.ident)
+    counts = np.bincount(of, minlength=ident.shape[0])
+    live = np.flatnonzero(counts)
+    return ident[live].tolist(), counts[live].tolist()
+
+
 class EvolveResult(NamedTuple):
     """Outcome of `evolve`."""
 

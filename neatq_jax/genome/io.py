@@ -1,43 +1,120 @@
-"""Plain-JSON form of a single padded genome (active nodes and used genes only)."""
+"""Plain-JSON form of a single padded genome (active nodes and used genes only).
+
+``genome_to_json`` writes every node with its kind (and a name, when given) and
+every connection gene with its innovation, endpoints (global node ids), weight
+and enabled flag. ``genome_from_json`` reads it back into the padded layout and
+raises :class:`GenomeError` (one line) on anything malformed.
+"""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from typing import Any
 
 import jax
 import numpy as np
 
-from neatq_jax.genome.layout import KIND_HIDDEN, Genome, make_genome
+from neatq_jax.genome.layout import (
+    KIND_BIAS,
+    KIND_HIDDEN,
+    KIND_INPUT,
+    KIND_OUTPUT,
+    Genome,
+    make_genome,
+)
 from neatq_jax.genome.params import NeatParams
 
+KIND_NAMES = {KIND_INPUT: "input", KIND_BIAS: "bias", KIND_OUTPUT: "output",
+              KIND_HIDDEN: "hidden"}
 
-def genome_to_json(genome: Genome) -> dict[str, Any]:
-    """A single genome as plain lists (active nodes and used genes only)."""
+
+class GenomeError(ValueError):
+    """A genome file that cannot be read; the message is one line."""
+
+
+def node_names(params: NeatParams, inputs: Sequence[str] = (),
+               outputs: Sequence[str] = ()) -> dict[int, str]:
+    """Names of the fixed node ids: the given input and output names, or
+    ``in0``…, ``bias``, ``out0``…"""
+    names = {i: (inputs[i] if i < len(inputs) else f"in{i}")
+             for i in range(params.n_inputs)}
+    names[params.n_inputs] = "bias"
+    for j in range(params.n_outputs):
+        names[params.n_inputs + 1 + j] = outputs[j] if j < len(outputs) else f"out{j}"
+    return names
+
+
+def genome_to_json(genome: Genome, names: dict[int, str] | None = None
+                   ) -> dict[str, Any]:
+    """A single genome as plain lists; ``names`` maps node ids to names."""
     g = jax.tree.map(np.asarray, genome)
-    nodes = np.flatnonzero(g.node_active)
-    genes = np.flatnonzero(g.conn_used)
-    return {
-        "nodes": [
-            {"id": int(g.node_id[s]), "kind": int(g.node_kind[s])} for s in nodes
-        ],
-        "genes": [
-            {
-                "innovation": int(g.conn_innov[c]),
-                "from": int(g.node_id[g.conn_src[c]]),
-                "to": int(g.node_id[g.conn_dst[c]]),
-                "weight": float(g.conn_weight[c]),
-                "enabled": bool(g.conn_enabled[c]),
-            }
-            for c in genes
-        ],
-    }
-
-
-def genome_from_json(data: dict[str, Any], params: NeatParams) -> Genome:
-    """Inverse of `genome_to_json`."""
-    hidden = [n["id"] for n in data["nodes"] if n["kind"] == KIND_HIDDEN]
+    names = names or {}
+    nodes = []
+    for s in np.flatnonzero(g.node_active):
+        ident, kind = int(g.node_id[s]), int(g.node_kind[s])
+        node = {"id": ident, "kind": kind, "kind_name": KIND_NAMES.get(kind, "?")}
+        node["name"] = names.get(ident, f"h{ident}")
+        nodes.append(node)
     genes = [
-        (g["innovation"], g["from"], g["to"], g["weight"], g["enabled"])
-        for g in data["genes"]
+        {
+            "innovation": int(g.conn_innov[c]),
+            "from": int(g.node_id[g.conn_src[c]]),
+            "to": int(g.node_id[g.conn_dst[c]]),
+            "weight": float(g.conn_weight[c]),
+            "enabled": bool(g.conn_enabled[c]),
+        }
+        for c in np.flatnonzero(g.conn_used)
     ]
-    return make_genome(params, hidden, genes)
+    return {"nodes": nodes, "genes": genes}
+
+
+def _field(item: Any, key: str, kind: type, where: str) -> Any:
+    """``item[key]``, checked to be a ``kind``."""
+    if not isinstance(item, dict) or key not in item:
+        raise GenomeError(f"{where}: missing {key!r}")
+    value = item[key]
+    ok = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
+    if kind is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        ok = ok and math.isfinite(value)
+    if not ok:
+        raise GenomeError(f"{where}: {key!r} must be {kind.__name__}, got {value!r}")
+    return value
+
+
+def genome_from_json(data: Any, params: NeatParams) -> Genome:
+    """Inverse of :func:`genome_to_json`; malformed data raises GenomeError."""
+    if not isinstance(data, dict):
+        raise GenomeError("not a JSON object")
+    nodes, genes = data.get("nodes"), data.get("genes")
+    if not isinstance(nodes, list) or not isinstance(genes, list):
+        raise GenomeError("needs lists 'nodes' and 'genes'")
+    kinds = {}
+    for i, node in enumerate(nodes):
+        kinds[_field(node, "id", int, f"nodes[{i}]")] = _field(
+            node, "kind", int, f"nodes[{i}]")
+    fixed = params.n_fixed
+    missing = [i for i in range(fixed) if i not in kinds]
+    if missing:
+        raise GenomeError(f"lacks fixed node {missing[0]} (inputs, bias and outputs "
+                          f"are ids 0..{fixed - 1} for this task)")
+    hidden = [i for i, k in kinds.items() if k == KIND_HIDDEN]
+    if fixed + len(hidden) > params.n_max:
+        raise GenomeError(f"{len(hidden)} hidden nodes do not fit n_max = "
+                          f"{params.n_max}")
+    if len(genes) > params.c_max:
+        raise GenomeError(f"{len(genes)} genes do not fit c_max = {params.c_max}")
+    rows = []
+    for i, g in enumerate(genes):
+        where = f"genes[{i}]"
+        src, dst = _field(g, "from", int, where), _field(g, "to", int, where)
+        for end in (src, dst):
+            if end not in kinds:
+                raise GenomeError(f"{where} names node {end}, which is not listed")
+        rows.append((_field(g, "innovation", int, where), src, dst,
+                     float(_field(g, "weight", float, where)),
+                     _field(g, "enabled", bool, where)))
+    if len({r[0] for r in rows}) != len(rows):
+        raise GenomeError("two genes share an innovation number")
+    return make_genome(params, hidden, rows)  # slot order, as written

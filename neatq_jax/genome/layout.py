@@ -76,7 +76,8 @@ def output_slots(params: NeatParams) -> slice:
 
 
 def init_population(key: jax.Array, params: NeatParams) -> Population:
-    """Initial population: inputs+bias fully connected to outputs, weights ±range/2.
+    """Initial population: inputs+bias fully connected to outputs, weights uniform in
+    ±init_weight_range (SPEC §3: Mayr's ``initial_population``).
 
     Gene k connects source slot k // n_out (inputs then bias) to output k % n_out and
     has innovation k. Returns a `Population` with leading axis P = pop_size.
@@ -90,7 +91,7 @@ def init_population(key: jax.Array, params: NeatParams) -> Population:
     innov = np.full(c, INNOV_UNUSED, np.int32)
     innov[:k0] = np.arange(k0)
     used = np.arange(c) < k0
-    half = params.weight_range / 2
+    half = params.init_weight_range
     weight = jax.random.uniform(key, (p, k0), jnp.float32, -half, half)
     weight = jnp.pad(weight, ((0, 0), (0, c - k0)))
 

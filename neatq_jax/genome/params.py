@@ -63,7 +63,8 @@ class NeatParams:
     p_add_conn: float = _f(0.05, "add-connection probability per offspring")
     p_recurrency: float = _f(0.1, "probability a recurrent new link is allowed")
     p_mutate_weight: float = _f(0.9, "per-gene weight perturbation probability")
-    weight_range: float = _f(5.0, "width of the uniform weight perturbation / init")
+    weight_range: float = _f(5.0, "width of the weight perturbation U(±range/2)")
+    init_weight_range: float = _f(1.0, "initial weights are uniform in ±this")
     weight_cap: float = _f(8.0, "weights are clipped to ±cap")
     p_reenable: float = _f(0.25, "per-gene re-enable probability of disabled genes")
 
@@ -97,6 +98,11 @@ class NeatParams:
             raise ValueError("selection_pressure must be in [1, 2]")
         if min(self.threshold, self.threshold_min, self.weight_cap) <= 0:
             raise ValueError("threshold, threshold_min and weight_cap must be > 0")
+        if not 0.0 < self.init_weight_range <= self.weight_cap:
+            raise ValueError(
+                f"init_weight_range={self.init_weight_range} must be in "
+                f"(0, weight_cap={self.weight_cap}]"
+            )
         if min(self.weight_range, self.threshold_step, self.stagnant_fitness) < 0:
             raise ValueError(
                 "weight_range, threshold_step, stagnant_fitness must be >= 0"

@@ -1,10 +1,10 @@
-"""Pendulum swing-up and balance as a gymnax-style functional task (SPEC §1, §2, §5).
+"""Pendulum swing-up and balance as a task (SPEC §1, §2, §5; :mod:`.base` protocol).
 
-``reset(key, params) -> (obs, state)`` and
-``step(key, state, action, params) -> (obs, state, reward, terminated, truncated,
-info)`` are pure and jittable; ``step`` auto-resets a finished episode. Actions are
-0: +Tmax, 1: 0, 2: −Tmax (the listings' actions 1, 2, 3). Two reward/start variants
-cover the thesis' two pendulum experiments:
+:class:`PendulumTask` follows the gymnax protocol of :mod:`neatq_jax.tasks.base`;
+the module-level :func:`reset_state` and :func:`advance` are the same dynamics as
+plain functions, which the tabular learner calls directly. Actions are 0: +Tmax,
+1: 0, 2: −Tmax (the listings' actions 1, 2, 3). Two reward/start variants cover
+the thesis' two pendulum experiments:
 
 - ``"tabular"`` (C++ listing, ch. 3): R = −cos θ, a random start angle, and the
   terminal step (|θ| > 2π) is punished with R = −(20 − t);
@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from neatq_jax.physics import pendulum as phys
+from neatq_jax.tasks import base
 
 ACTION_SIGNS = (1.0, 0.0, -1.0)  # torque = sign · max_torque
 NUM_ACTIONS = 3
@@ -36,22 +37,24 @@ UPRIGHT_COS = math.cos(math.pi / 6.0)  # within ±30° of upright: cos θ ≤ �
 START_HALF_RANGE = math.pi - math.pi / 45.0
 
 
-def _static(default: Any) -> Any:
-    return dataclasses.field(default=default, metadata=dict(static=True))
-
-
-@jax.tree_util.register_dataclass
+@base.static_dataclass
 @dataclasses.dataclass(frozen=True)
 class EnvParams:
-    """Task parameters; build with :func:`make_params` so Δt and step counts agree."""
+    """Task parameters; build with :func:`make_params` so Δt and step counts agree.
+
+    Every field is static (compile-time constants; a pytree without leaves).
+    ``start_noise`` is ``(angle, velocity)``: half-widths of a uniform start
+    perturbation around rest for the ``"neatq"`` variant, (0, 0) as the thesis.
+    """
 
     physics: phys.PendulumParams = phys.PendulumParams()
     dt: float = phys.decision_dt(phys.PendulumParams())
     episode_seconds: float = 20.0
     goal_seconds: float = 10.0  # success: this long in a row within ±30° of upright
-    variant: str = _static("neatq")  # "tabular" | "neatq"
-    max_steps: int = _static(309)  # decision steps 1 .. int(T/Δt) − 1 (listing)
-    goal_steps: int = _static(156)
+    variant: str = "neatq"  # "tabular" | "neatq"
+    max_steps: int = 309  # decision steps 1 .. int(T/Δt) − 1 (listing)
+    goal_steps: int = 156
+    start_noise: tuple[float, float] = (0.0, 0.0)
 
 
 class EnvState(NamedTuple):
@@ -69,6 +72,7 @@ def make_params(
     variant: str = "neatq",
     episode_seconds: float = 20.0,
     goal_seconds: float = 10.0,
+    start_noise: tuple[float, float] = (0.0, 0.0),
 ) -> EnvParams:
     """Task params with Δt = Tp/36 and the listing's step counts from ``physics``."""
     physics = physics or phys.PendulumParams()
@@ -83,6 +87,7 @@ def make_params(
         variant=variant,
         max_steps=int(episode_seconds / dt) - 1,
         goal_steps=math.ceil(goal_seconds / dt - 1e-9),
+        start_noise=(float(start_noise[0]), float(start_noise[1])),
     )
 
 
@@ -106,27 +111,34 @@ def observation(state: EnvState) -> jax.Array:
     return jnp.stack([angle, velocity], axis=-1)
 
 
-def reset(key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-    """Start an episode: random angle for ``"tabular"``, at rest for ``"neatq"``."""
+def reset_state(key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+    """Start an episode: random angle for ``"tabular"``, at rest for ``"neatq"``
+    (perturbed by ``params.start_noise``)."""
+    theta_dot = jnp.zeros((), jnp.float32)
     if params.variant == "tabular":
         theta = jax.random.uniform(
             key, (), jnp.float32, -START_HALF_RANGE, START_HALF_RANGE
         )
+    elif params.start_noise != (0.0, 0.0):
+        noise = jax.random.uniform(key, (2,), jnp.float32, -1.0, 1.0)
+        theta = noise[0] * params.start_noise[0]
+        theta_dot = noise[1] * params.start_noise[1]
     else:
         theta = jnp.zeros((), jnp.float32)
     state = EnvState(
         theta=theta,
-        theta_dot=jnp.zeros((), jnp.float32),
+        theta_dot=theta_dot,
         step=jnp.zeros((), jnp.int32),
         upright_steps=jnp.zeros((), jnp.int32),
     )
     return observation(state), state
 
 
-def step_env(
+def advance(
     state: EnvState, action: jax.Array, params: EnvParams
 ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
-    """One decision step without auto-reset, in the listings' order."""
+    """One decision step without auto-reset, in the listings' order: ``(obs,
+    state, reward, terminated, truncated, info)``."""
     torque = torque_of(action, params)
     x = phys.rk4_step(
         jnp.stack([state.theta, state.theta_dot], axis=-1),
@@ -153,20 +165,6 @@ def step_env(
         "upright": upright,
     }
     return observation(new_state), new_state, reward, terminated, truncated, info
-
-
-def step(
-    key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
-) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
-    """One decision step; a finished episode is replaced by a fresh ``reset``."""
-    obs, new_state, reward, terminated, truncated, info = step_env(
-        state, action, params
-    )
-    reset_obs, reset_state = reset(key, params)
-    done = terminated | truncated
-    new_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, new_state)
-    obs = jnp.where(done, reset_obs, obs)
-    return obs, new_state, reward, terminated, truncated, info
 
 
 def rollout_metrics(
@@ -217,3 +215,45 @@ TRACE_FIELDS = ("theta", "theta_dot", "torque")
 def trace(state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
     """One trajectory row ``[3]`` after a step: θ, θ̇ and the applied torque."""
     return jnp.stack([state.theta, state.theta_dot, info["torque"]], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class PendulumTask(base.Task):
+    """The pendulum as a :class:`~neatq_jax.tasks.base.Task` (its params static)."""
+
+    params: EnvParams = EnvParams()
+    num_actions = NUM_ACTIONS
+    trace_fields = TRACE_FIELDS
+    action_names = ("+Tmax", "0", "-Tmax")
+    observation_names = ("angle/pi", "velocity/8")
+
+    @property
+    def name(self) -> str:
+        """``pendulum``."""
+        return "pendulum"
+
+    @property
+    def default_params(self) -> EnvParams:
+        """The params this task was built with."""
+        return self.params
+
+    def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, Any]:
+        """:func:`reset_state`."""
+        return reset_state(key, params)
+
+    def step_env(self, key, state, action, params):
+        """:func:`advance` without the truncation flag (the key is unused)."""
+        obs, state, reward, terminated, _, info = advance(state, action, params)
+        return obs, state, reward, terminated, info
+
+    def is_truncated(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """The 20 s limit: ``max_steps`` decision steps."""
+        return state.step >= params.max_steps
+
+    def max_steps(self, params: EnvParams) -> int:
+        """``params.max_steps``."""
+        return params.max_steps
+
+    def trace(self, state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
+        """:func:`trace`."""
+        return trace(state, info)

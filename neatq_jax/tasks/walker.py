@@ -1,9 +1,9 @@
-"""Three-link walker as a gymnax-style functional task (SPEC §6, §8; walker listing).
+"""Three-link walker as a task (SPEC §6, §8; walker listing; :mod:`.base` protocol).
 
-``reset(key, params) -> (obs, state)`` and
-``step(key, state, action, params) -> (obs, state, reward, terminated, truncated,
-info)`` are pure, jittable and vmappable (one walker per call; ``jax.vmap`` for
-batches); ``step`` auto-resets a finished episode, ``step_env`` does not.
+:class:`WalkerTask` follows the gymnax protocol of :mod:`neatq_jax.tasks.base`
+(``reset``/``step`` with auto-reset, ``reset_env``/``step_env`` without); the
+module-level :func:`reset_state` and :func:`advance` are the same dynamics as plain
+functions. All are pure, jittable and vmappable (one walker per call).
 
 Actions are indices 0..5 into the [u_torso, u_swing] table ``physics.walker.ACTIONS``
 (Table 5.1). One step follows the listing's order exactly:
@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from neatq_jax.physics import walker as phys
+from neatq_jax.tasks import base
 
 NUM_ACTIONS = len(phys.ACTIONS)
 ZERO_TORQUE_ACTION = 2  # [0, 0]
@@ -52,33 +53,35 @@ THESIS_GAIT = {
 }
 
 
-def _static(default: Any) -> Any:
-    return dataclasses.field(default=default, metadata=dict(static=True))
-
-
-@jax.tree_util.register_dataclass
+@base.static_dataclass
 @dataclasses.dataclass(frozen=True)
 class EnvParams:
     """Task parameters; build with :func:`make_params` so ``max_steps`` matches dt.
 
-    - ``physics``: walker constants (a pytree; ``torque_model`` is static there).
+    Every field is static (compile-time constants; a pytree without leaves).
+
+    - ``physics``: walker constants.
     - ``episode_seconds``: episode length; reaching it is success (thesis: 30 s).
-    - ``max_steps`` (static): ``round(episode_seconds / physics.dt)``, the listing's
+    - ``max_steps``: ``round(episode_seconds / physics.dt)``, the listing's
       ``round(tend/tfinal)`` = 6000.
-    - ``quirk_first_reward_dt`` (static): the listing initialises
+    - ``quirk_first_reward_dt``: the listing initialises
       ``d_last = cos(θ1)*dt``, so its first reward subtracts cos θ1·dt instead of
       cos θ1. False (default) uses cos θ1 of the start state, the evident intent;
       True reproduces the listing. For the upright start cos θ1 = cos(π/2) ≈ 0, so
       the two differ only by round-off there.
-    - ``dtype`` (static): float dtype of the state ``reset`` builds; None is JAX's
+    - ``dtype``: float dtype of the state ``reset`` builds; None is JAX's
       default float (float64 under x64, else float32).
+    - ``start_noise``: ``(angle, rate)`` half-widths [rad, rad/s] of a uniform
+      perturbation of the three angles and their rates at reset; (0, 0) is the
+      thesis' upright start at rest.
     """
 
     physics: phys.WalkerParams = phys.WalkerParams()
     episode_seconds: float = 30.0
-    max_steps: int = _static(6000)
-    quirk_first_reward_dt: bool = _static(False)
-    dtype: str | None = _static(None)
+    max_steps: int = 6000
+    quirk_first_reward_dt: bool = False
+    dtype: str | None = None
+    start_noise: tuple[float, float] = (0.0, 0.0)
 
 
 class EnvState(NamedTuple):
@@ -102,6 +105,7 @@ def make_params(
     episode_seconds: float = 30.0,
     quirk_first_reward_dt: bool = False,
     dtype: str | None = None,
+    start_noise: tuple[float, float] = (0.0, 0.0),
 ) -> EnvParams:
     """Task params with ``max_steps = round(episode_seconds / physics.dt)``."""
     physics = physics or phys.WalkerParams()
@@ -114,6 +118,7 @@ def make_params(
         max_steps=max_steps,
         quirk_first_reward_dt=quirk_first_reward_dt,
         dtype=dtype,
+        start_noise=(float(start_noise[0]), float(start_noise[1])),
     )
 
 
@@ -147,15 +152,19 @@ def hip_x(state: EnvState, params: EnvParams) -> jax.Array:
     return state.stance_x + phys.points(state.physics, params.physics).hip[0]
 
 
-def reset(key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-    """Upright at rest (deterministic; ``key`` is unused, kept for the API).
+def reset_state(key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+    """Upright at rest, or perturbed by ``params.start_noise`` (drawn from ``key``).
 
     Returns (obs [8], state). The previous foot height starts at 0 as in the
     listing, so no heel strike can fire on the first step.
     """
-    del key
     dtype = _float_dtype(params)
     x = phys.initial_state(dtype)
+    if params.start_noise != (0.0, 0.0):
+        u = jax.random.uniform(key, (6,), dtype, -1.0, 1.0)
+        scale = jnp.asarray([params.start_noise[0]] * 3 + [params.start_noise[1]] * 3,
+                            dtype)
+        x = x.at[:6].add(u * scale)
     cos1 = jnp.cos(x[0])
     if params.quirk_first_reward_dt:
         cos1 = cos1 * jnp.asarray(params.physics.dt).astype(dtype)
@@ -172,7 +181,7 @@ def reset(key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
     return observation(state, params), state
 
 
-def step_env(
+def advance(
     state: EnvState, action: jax.Array, params: EnvParams
 ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
     """One 5 ms step without auto-reset, in the listing's order (module docstring).
@@ -219,26 +228,6 @@ def step_env(
         "hip_x": hip_x(new_state, params),
     }
     obs = observation(new_state, params)
-    return obs, new_state, reward, terminated, truncated, info
-
-
-def step(
-    key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
-) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
-    """One step; a finished episode (fall or 30 s) is replaced by a fresh ``reset``.
-
-    Same returns as :func:`step_env`; reward, flags and info describe the step taken.
-    """
-    obs, new_state, reward, terminated, truncated, info = step_env(
-        state, action, params
-    )
-    reset_obs, reset_state = reset(key, params)
-    done = terminated | truncated
-    # astype: the reset state follows params.dtype, the running one the caller's.
-    new_state = jax.tree.map(
-        lambda r, s: jnp.where(done, r.astype(s.dtype), s), reset_state, new_state
-    )
-    obs = jnp.where(done, reset_obs.astype(obs.dtype), obs)
     return obs, new_state, reward, terminated, truncated, info
 
 
@@ -323,3 +312,50 @@ def trace(state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
     extra = jnp.stack([info["strike"].astype(dtype), info["stance_x"].astype(dtype),
                        info["hip_x"].astype(dtype)])
     return jnp.concatenate([state.physics, info["activation"].astype(dtype), extra])
+
+
+@dataclasses.dataclass(frozen=True)
+class WalkerTask(base.Task):
+    """The walker as a :class:`~neatq_jax.tasks.base.Task` (its params static)."""
+
+    params: EnvParams = EnvParams()
+    num_actions = NUM_ACTIONS
+    trace_fields = TRACE_FIELDS
+    action_names = tuple(f"torso {a:+d} swing {b:+d}" for a, b in phys.ACTIONS)
+    observation_names = ("theta1", "theta2", "theta3", "dtheta1", "dtheta2",
+                         "dtheta3", "T3", "T2")  # fmt: skip
+
+    @property
+    def name(self) -> str:
+        """``walker``."""
+        return "walker"
+
+    @property
+    def default_params(self) -> EnvParams:
+        """The params this task was built with."""
+        return self.params
+
+    def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, Any]:
+        """:func:`reset_state`."""
+        return reset_state(key, params)
+
+    def step_env(self, key, state, action, params):
+        """:func:`advance` without the truncation flag (the key is unused)."""
+        obs, state, reward, terminated, _, info = advance(state, action, params)
+        return obs, state, reward, terminated, info
+
+    def is_truncated(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """The 30 s limit (``info["success"]`` excludes a fall on the last step)."""
+        return state.step >= params.max_steps
+
+    def max_steps(self, params: EnvParams) -> int:
+        """``params.max_steps``."""
+        return params.max_steps
+
+    def trace(self, state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
+        """:func:`trace`."""
+        return trace(state, info)
+
+    def progress(self, state: EnvState) -> jax.Array:
+        """Heel strikes so far: how far along the gait an episode got."""
+        return state.strikes

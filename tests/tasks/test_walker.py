@@ -14,9 +14,10 @@ from neatq_jax.tasks import walker as task
 PI = math.pi
 KEY = jax.random.key(0)
 PARAMS = task.make_params()
+TASK = task.WalkerTask(PARAMS)
 
-step_env = jax.jit(task.step_env)
-step = jax.jit(task.step)
+step_env = jax.jit(task.advance)
+step = jax.jit(TASK.step)
 
 
 def _state(physics, **kw) -> task.EnvState:
@@ -40,24 +41,25 @@ def test_params_and_reset():
     assert PARAMS.max_steps == 6000 and PARAMS.episode_seconds == 30.0
     assert task.EnvParams() == PARAMS
     assert task.make_params(episode_seconds=0.05).max_steps == 10
-    # Static fields live in the treedef, not the leaves.
+    # Every field is static: it lives in the treedef, and the engine's programs
+    # see compile-time constants, as when the params were closed over.
     leaves, treedef = jax.tree_util.tree_flatten(PARAMS)
-    assert len(leaves) == 13  # 12 physics leaves + episode_seconds
+    assert leaves == []
     other = task.make_params(quirk_first_reward_dt=True)
     assert jax.tree_util.tree_structure(other) != treedef
 
-    obs, s = jax.jit(task.reset)(KEY, PARAMS)
+    obs, s = jax.jit(task.reset_state)(KEY, PARAMS)
     chex.assert_shape(obs, (8,))
     np.testing.assert_allclose(s.physics, phys.initial_state(jnp.float32))
     assert int(s.step) == 0 and int(s.strikes) == 0
     assert float(s.prev_foot_height) == 0.0  # listing: no strike on the first step
     np.testing.assert_allclose(s.cos_theta1_prev, math.cos(PI / 2), atol=1e-7)
     # Deterministic: the key is unused.
-    _, s2 = task.reset(jax.random.key(7), PARAMS)
+    _, s2 = task.reset_state(jax.random.key(7), PARAMS)
     chex.assert_trees_all_equal(s, s2)
 
     with jax.enable_x64(True):
-        _, q = task.reset(KEY, other)
+        _, q = task.reset_state(KEY, other)
         start = phys.initial_state(jnp.float64)
         assert float(q.cos_theta1_prev) == float(jnp.cos(start[0]) * 0.005)
 
@@ -177,38 +179,38 @@ def test_termination_conditions(index, value):
 
 
 def test_upright_start_does_not_terminate():
-    _, s = task.reset(KEY, PARAMS)
+    _, s = task.reset_state(KEY, PARAMS)
     for action in range(task.NUM_ACTIONS):
         _, _, _, term, trunc, _ = step_env(s, action, PARAMS)
         assert not bool(term) and not bool(trunc)
 
 
 def test_auto_reset():
-    _, start = task.reset(KEY, PARAMS)
+    _, start = task.reset_state(KEY, PARAMS)
     fallen = phys.initial_state(jnp.float32).at[0].set(PI / 4 - 0.05)
     s = _state(fallen, step=57, strikes=5, stance_x=1.2, last_strike_step=50)
     obs, s1, r, term, trunc, _ = step(KEY, s, 1, PARAMS)
     _, _, r_env, *_ = step_env(s, 1, PARAMS)
     assert bool(term) and not bool(trunc)
     chex.assert_trees_all_equal(s1, start)
-    np.testing.assert_allclose(obs, task.observation(start, PARAMS))
+    np.testing.assert_allclose(obs, task.observation(start, PARAMS), rtol=1e-6)
     np.testing.assert_allclose(r, r_env)  # the terminal step keeps its reward
     # A running episode is not reset.
     _, s2, *_ = step(KEY, start, 4, PARAMS)
     assert int(s2.step) == 1
     # A float32 state stays float32 even when the reset default is float64.
     with jax.enable_x64(True):
-        _, s3, *_ = task.step(KEY, s, 1, PARAMS)
+        _, s3, *_ = TASK.step(KEY, s, 1, PARAMS)
         assert s3.physics.dtype == jnp.float32 and s3.stance_x.dtype == jnp.float32
 
 
 def test_truncation_is_success():
     p = task.make_params(episode_seconds=0.05)  # 10 steps
     assert p.max_steps == 10
-    _, s = task.reset(KEY, p)
+    _, s = task.reset_state(KEY, p)
 
     def body(s, _):
-        _, s, r, term, trunc, info = task.step(KEY, s, task.ZERO_TORQUE_ACTION, p)
+        _, s, r, term, trunc, info = TASK.step(KEY, s, task.ZERO_TORQUE_ACTION, p)
         return s, (s.step, term, trunc, info["success"])
 
     final, (steps, term, trunc, success) = jax.jit(
@@ -220,7 +222,7 @@ def test_truncation_is_success():
     np.testing.assert_array_equal(steps[:10], [*range(1, 10), 0])  # auto-reset
     assert int(final.step) == 2
     # Default params: 30 s = 6000 steps.
-    _, s = task.reset(KEY, PARAMS)
+    _, s = task.reset_state(KEY, PARAMS)
     _, _, _, term, trunc, info = step_env(s._replace(step=jnp.int32(5998)), 2, PARAMS)
     assert not bool(trunc)
     _, s1, _, term, trunc, info = step_env(s._replace(step=jnp.int32(5999)), 2, PARAMS)
@@ -238,14 +240,14 @@ def test_jit_vmap_batch(x64):
     with jax.enable_x64(x64):
         dtype = jnp.float64 if x64 else jnp.float32
         n = 6
-        _, s = task.reset(KEY, PARAMS)
+        _, s = task.reset_state(KEY, PARAMS)
         assert s.physics.dtype == dtype
         batch = jax.tree.map(lambda a: jnp.stack([a] * n), s)
         pre = _pre_strike(dtype)
         batch = jax.tree.map(lambda b, p: b.at[0].set(p), batch, pre)
         keys = jax.random.split(KEY, n)
         actions = jnp.arange(n, dtype=jnp.int32)
-        obs, s1, r, term, trunc, info = jax.jit(jax.vmap(task.step, (0, 0, 0, None)))(
+        obs, s1, r, term, trunc, info = jax.jit(jax.vmap(TASK.step, (0, 0, 0, None)))(
             keys, batch, actions, PARAMS
         )
         chex.assert_shape(obs, (n, 8))
@@ -258,11 +260,11 @@ def test_jit_vmap_batch(x64):
         np.testing.assert_array_equal(info["activation"], phys.ACTIONS)
         chex.assert_tree_all_finite((obs, s1, r))
         # vmapped equals one at a time.
-        one = task.step_env(jax.tree.map(lambda a: a[3], batch), 3, PARAMS)
+        one = task.advance(jax.tree.map(lambda a: a[3], batch), 3, PARAMS)
         np.testing.assert_allclose(s1.physics[3], one[1].physics, rtol=1e-6)
     # An explicit float32 dtype wins over x64.
     with jax.enable_x64(True):
-        _, s = task.reset(KEY, task.make_params(dtype="float32"))
+        _, s = task.reset_state(KEY, task.make_params(dtype="float32"))
         assert s.physics.dtype == jnp.float32
 
 

@@ -1,0 +1,225 @@
+"""What a NEAT+Q run leaves behind, and ``neatq evaluate`` of it.
+
+Files (columns are documented in the README):
+
+- ``solution.json``: the run's network (:func:`network_json`): the solving one,
+  or for an unsolved run the best one so far, with its learned weights, the
+  names of its inputs and actions, its generation and its score;
+- ``solving_episode.csv``: the episode that met the success test, per step;
+- ``trajectory.csv``: the network's frozen greedy episode from the task's start.
+
+A network is judged frozen (no learning) three ways (:func:`judge_network`):
+``greedy`` (ε = 0 from the task's start), ``exploring`` (the success rate of
+:data:`EXPLORING_EPISODES` ε-greedy episodes) and ``perturbed`` (the success
+rate of greedy episodes from perturbed starts).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from neatq_jax import config as C
+from neatq_jax import genome as G
+from neatq_jax import neatq as NQ
+from neatq_jax.genome.io import (
+    GenomeError,
+    genome_from_json,
+    genome_to_json,
+    node_names,
+)
+from neatq_jax.neatq import observe
+from neatq_jax.rundir import RunDir
+
+# Frozen ε-greedy episodes replayed per network: how much of its success is
+# exploration luck (summary "exploring"); 100 give the rate to about ±5 %.
+EXPLORING_EPISODES = 100
+# Greedy episodes from perturbed starts in a summary (summary "perturbed").
+PERTURBED_EPISODES = 100
+FORMAT = 1
+
+_rollouts = jax.jit(jax.vmap(NQ.policy_rollout, (None, None, None, None, None, 0, 0,
+                                                 None)), static_argnums=2)
+_frozen = jax.jit(NQ.frozen_outcomes, static_argnums=4)
+
+
+def eval_key(seed: int, purpose: int) -> jax.Array:
+    """The fixed key of one kind of evaluation of a run (derived from its seed)."""
+    return jax.random.fold_in(jax.random.key(seed), purpose)
+
+
+EXPLORING_KEY, PERTURBED_KEY = 0x5EED, 0x9E27
+
+
+def write_trace(run: RunDir | None, name: str, rows: np.ndarray, fields, dt: float
+                ) -> None:
+    """Trace rows ``[T, F]`` as CSV with a leading time column (nothing if no run)."""
+    if run is None:
+        return
+    t = dt * np.arange(1, rows.shape[0] + 1)
+    body = ((f"{t[i]:.6g}", *(f"{v:.6g}" for v in rows[i])) for i in range(t.size))
+    run.write_csv(name, ("t", *fields), body)
+
+
+def network_json(genome: G.Genome, program: Any, *, solved: bool, generation: int,
+                 score: float | None, stats: Any) -> dict[str, Any]:
+    """``solution.json``: the genome with names, where it came from and (for
+    running observation scaling) the statistics it ran with."""
+    task = program.task
+    inputs = list(getattr(task, "observation_names", ()))
+    if len(inputs) != program.neat.n_inputs:
+        inputs = [f"obs_{i}" for i in range(program.neat.n_inputs)]
+    actions = list(getattr(task, "action_names", ()))
+    if len(actions) != program.neat.n_outputs:
+        actions = [f"action_{i}" for i in range(program.neat.n_outputs)]
+    names = node_names(program.neat, inputs, actions)
+    return {
+        "format": FORMAT,
+        "task": program.cfg["task"],
+        "kind": "solution" if solved else "best",
+        "solved": solved,
+        "success_test": program.engine.success,
+        "generation": generation,
+        "score": score,
+        "inputs": inputs,
+        "actions": actions,
+        "observation_stats": (jax.tree.map(lambda x: np.asarray(x).tolist(),
+                                           stats._asdict())
+                              if program.setup.scaling.mode == "running" else None),
+        **genome_to_json(genome, names),
+    }
+
+
+def read_network(run: RunDir) -> dict[str, Any]:
+    """A run's ``solution.json`` as a dict; a missing or malformed file is a
+    one-line ConfigError."""
+    path = run.file("solution.json")
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise C.ConfigError(f"{run.path}: no solution.json (did the run finish its "
+                            "first generation?)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise C.ConfigError(f"{path}: unreadable ({_one_line(err)})") from None
+    if not isinstance(data, dict):
+        raise C.ConfigError(f"{path}: not a JSON object")
+    return data
+
+
+def genome_of(data: dict[str, Any], neat: G.NeatParams, run: RunDir) -> G.Genome:
+    """The genome of a ``solution.json``; malformed genes are a one-line error."""
+    try:
+        return genome_from_json(data, neat)
+    except GenomeError as err:
+        raise C.ConfigError(f"{run.file('solution.json')}: {err}") from None
+
+
+def stats_of(data: dict[str, Any], n_obs: int) -> observe.ObsStats:
+    """The observation statistics a saved network ran with (defaults if none)."""
+    saved = data.get("observation_stats")
+    if not saved:
+        return observe.initial_stats(n_obs)
+    try:
+        stats = observe.ObsStats(
+            np.float32(saved["count"]), np.asarray(saved["mean"], np.float32),
+            np.asarray(saved["m2"], np.float32))
+    except (KeyError, TypeError, ValueError):
+        raise C.ConfigError("solution.json: malformed observation_stats") from None
+    if stats.mean.shape != (n_obs,) or stats.m2.shape != (n_obs,):
+        raise C.ConfigError(f"solution.json: observation_stats are not for "
+                            f"{n_obs} observation entries")
+    return stats
+
+
+def _one_line(err: BaseException) -> str:
+    return str(err).splitlines()[0] if str(err) else type(err).__name__
+
+
+def judge_network(genome: G.Genome, program: Any, stats: Any, run: RunDir | None,
+                  perturb: int = PERTURBED_EPISODES) -> dict[str, Any]:
+    """Frozen ``greedy``, ``exploring`` and ``perturbed`` results of a network
+    (``stats``: the observation statistics it ran with).
+
+    The greedy episode's trace goes to ``run``'s ``trajectory.csv`` (if ``run``).
+    """
+    setup, cfg = program.setup, program.cfg
+    n = EXPLORING_EPISODES
+    keys = jax.random.split(eval_key(cfg["seed"], EXPLORING_KEY), n + 1)
+    eps = jnp.full((n + 1,), program.hp.epsilon, jnp.float32).at[0].set(0.0)
+    w = G.dense_weights(genome)
+    rows, rewards, live, won = jax.device_get(_rollouts(
+        w, genome, program.frozen, program.params, program.hp, keys, eps, stats))
+    greedy_rows = rows[0][live[0]]
+    write_trace(run, "trajectory.csv", greedy_rows, program.spec.trace_fields,
+                setup.scoring.dt)
+    greedy = {**setup.scoring.score(greedy_rows), "success": bool(won[0]),
+              "return": float(np.sum(rewards[0])), "env_steps": int(live[0].sum())}
+    exploring = {"episodes": n, "epsilon": program.cfg["neatq"]["epsilon"],
+                 "success_rate": float(np.mean(won[1:])),
+                 "mean_return": float(np.mean(np.sum(rewards[1:], axis=-1)))}
+    return {"greedy": greedy, "exploring": exploring,
+            "perturbed": perturbed(genome, program, stats, perturb)}
+
+
+def perturbed(genome: G.Genome, program: Any, stats: Any, episodes: int
+              ) -> dict[str, Any]:
+    """Success rate of ``episodes`` frozen greedy episodes from perturbed starts."""
+    keys = jax.random.split(eval_key(program.cfg["seed"], PERTURBED_KEY), episodes)
+
+    def rep(x):
+        return jnp.broadcast_to(x, (episodes, *x.shape))
+
+    out = jax.device_get(_frozen(
+        rep(G.dense_weights(genome)), rep(genome.node_kind),
+        rep(G.max_iterations(genome)), keys, program.frozen, program.setup.perturbed,
+        program.hp, stats))
+    return {"episodes": episodes, "success_rate": float(np.mean(out.success)),
+            "mean_return": float(np.mean(out.ret)),
+            "mean_steps": float(np.mean(out.length)),
+            "start_noise": list(getattr(program.setup.perturbed, "start_noise", ()))}
+
+
+def finish_neatq(program: Any, state: dict[str, Any], steps: int,
+                 timing: dict[str, float]) -> dict[str, Any]:
+    """Write ``solution.json``, the episode CSVs; return the run's summary."""
+    run, scoring = program.run, program.setup.scoring
+    totals = {k: int(v) for k, v in state["totals"].items()}
+    sol = state["solution"]
+    solved = bool(sol["generation"])
+    record = sol if solved else state["best"]
+    genome = record["genome"]
+    summary: dict[str, Any] = {
+        "task": program.cfg["task"],
+        "success_test": program.engine.success,
+        "solved": solved,
+        "generation_solved": int(sol["generation"]) if solved else None,
+        "generations_run": steps,
+        "pop_size": program.neat.pop_size,
+        **totals,
+        "lane_utilisation": totals["env_steps"] / max(totals["lane_steps"], 1),
+    }
+    score = None if solved else float(record["score"])
+    if not solved and not np.isfinite(record["score"]):  # stopped before gen 1
+        genome = jax.tree.map(lambda x: np.asarray(x[0]), state["neat"].population)
+        score = None
+    run.write_json("solution.json", network_json(
+        genome, program, solved=solved, generation=int(record["generation"]),
+        score=score, stats=state["obs_stats"]))
+    summary["hidden_nodes"] = int(G.num_hidden(genome))
+    summary["enabled_connections"] = int(G.num_enabled(genome))
+    if solved:
+        rows = sol["trace"][: int(sol["length"])]
+        write_trace(run, "solving_episode.csv", rows, program.spec.trace_fields,
+                    scoring.dt)
+        summary["solving_episode"] = {**scoring.score(rows),
+                                      "return": float(sol["return"]),
+                                      "env_steps": int(sol["length"])}
+    summary.update(judge_network(genome, program, state["obs_stats"], run))
+    busy = timing["wall_time_s"] - timing["compile_time_s"]
+    summary["env_steps_per_s"] = totals["env_steps"] / max(busy, 1e-9)
+    summary["thesis"] = program.setup.thesis
+    return summary

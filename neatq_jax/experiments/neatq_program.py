@@ -1,0 +1,415 @@
+"""NEAT+Q on any task: the generation step, the success tests and the artefacts.
+
+:class:`NeatQProgram` is the :class:`~neatq_jax.training.Program` of every NEAT+Q
+experiment (the thesis' pendulum and walker, gymnax environments, a user's own
+task). One step is one generation: one compiled :func:`neatq_jax.neatq.run_groups`
+call (all episodes, all lanes, TD learning included; the selection groups split
+over the devices), merged on one device; then the success test, the run records,
+inheritance (Lamarckian or Darwinian) and NEAT's ``tell``.
+
+Success (``neatq.success``):
+
+- ``"online"`` (the thesis): the first learning, exploring episode that meets the
+  task's test ends the run; that network, with its weights at that moment, is
+  the solution;
+- ``"greedy"``: after each generation every individual's learned network is run
+  frozen (ε = 0, no learning) from ``neatq.greedy_episodes`` starts; the
+  highest-scoring one that meets the test from all of them is the solution.
+
+The trainer state (:meth:`NeatQProgram.initial_state`) is the whole NEAT state,
+the run totals, the solution and best-network records and the observation
+statistics: one pytree, checkpointed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from neatq_jax import config as C
+from neatq_jax import genome as G
+from neatq_jax import neatq as NQ
+from neatq_jax.devices import call_placed, on_default_device
+from neatq_jax.experiments import artefacts, sections
+from neatq_jax.experiments.artefacts import _frozen, _rollouts
+from neatq_jax.neatq import observe
+from neatq_jax.rundir import RunDir
+from neatq_jax.tasks import base
+
+WALL_TIME_FIELDS = ("wall_time_s", "compile_time_s", "env_steps_per_s",
+                    "greedy_test_s")
+_TOTALS = ("env_steps", "episodes", "lane_steps", "nan_episodes", "greedy_episodes",
+           "greedy_env_steps")
+
+
+class Scoring(NamedTuple):
+    """How an experiment reads an episode's trace rows ``[T, F]``."""
+
+    fields: tuple[str, ...]  # column names of a trace row
+    dt: float  # seconds per step
+    score: Callable[[np.ndarray], dict[str, Any]]  # metrics of a trace
+
+
+class TaskSetup(NamedTuple):
+    """A NEAT+Q experiment's task, as built from a resolved config."""
+
+    task: Any
+    params: Any
+    scaling: observe.ObsScaling
+    scoring: Scoring
+    perturbed: Any  # params whose resets perturb the start (evaluate --perturb)
+    thesis: dict[str, Any]
+
+
+def engine_config(cfg: C.Config) -> NQ.EngineConfig:
+    """The static engine settings of a resolved config."""
+    q = cfg["neatq"]
+    fields = {f: q[f] for f in NQ.EngineConfig.__dataclass_fields__ if f in q}
+    return NQ.EngineConfig(**fields, **cfg["quirks"])
+
+
+def hyper_of(cfg: C.Config) -> NQ.Hyper:
+    """The traced learning constants of a resolved config."""
+    q = cfg["neatq"]
+    values = {f: q[f] for f in NQ.Hyper._fields if f in q}
+    if values.get("target_return") is None:
+        values["target_return"] = float("inf")  # tasks that test success themselves
+    return NQ.hyper(**values)
+
+
+# Module-level jits with the static parts static: repeated runs in one process
+# (tests, notebooks, resumes) reuse the compiled programs.
+_run_groups = jax.jit(NQ.run_groups, static_argnums=(3, 5, 6, 7, 8, 10))
+# Merged on one device, apart from the groups' program: merged inside it, a group
+# that finished early would wait in a cross-device collective for the others.
+_merge_groups = jax.jit(NQ.merge_groups, static_argnums=1)
+_inherit = jax.jit(NQ.inherit, static_argnums=2)
+_merge_stats = jax.jit(observe.merge)
+
+
+@jax.jit
+def _write_back(genome: G.Genome, w: jax.Array) -> G.Genome:
+    """One genome with dense weights written into its enabled genes, capped."""
+    return G.write_back_weights(genome, w)
+
+
+@jax.jit
+def _dense(pop: G.Population) -> jax.Array:
+    """Dense weights ``[P, N, N]`` of a population."""
+    return jax.vmap(G.dense_weights)(pop)
+
+
+@jax.jit
+def _iters(pop: G.Population) -> jax.Array:
+    """Relaxation caps ``[P]`` (3 × genes)."""
+    return jax.vmap(G.max_iterations)(pop)
+
+
+
+def candidate_keys(key: jax.Array, starts: int) -> jax.Array:
+    """``starts`` reset keys of one greedy test."""
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(starts))
+
+
+class NeatQProgram:
+    """The generational loop of NEAT+Q on one task (module docstring)."""
+
+    unit = "generations"
+    wall_time_fields = WALL_TIME_FIELDS
+
+    def __init__(self, cfg: C.Config, run: RunDir, setup: TaskSetup,
+                 neat: G.NeatParams, progress: Any = None):
+        self.cfg, self.run, self.setup, self.neat = cfg, run, setup, neat
+        self.task, self.params = setup.task, setup.params
+        self.spec = base.episode_spec(self.task, self.params)
+        self.engine = engine_config(cfg)
+        self.hp = hyper_of(cfg)
+        self.total = cfg["neatq"]["generations"]
+        self.greedy_starts = cfg["neatq"]["greedy_episodes"]
+        key = jax.random.key(cfg["seed"])
+        self.k_init, self.k_run = jax.random.split(key)
+        self.mesh = NQ.group_mesh(self.engine.groups)
+        if self.mesh is not None and progress is not None:
+            progress.message(f"neatq: {self.engine.groups} selection groups over "
+                             f"{self.mesh.size} devices")
+        self.frozen = NQ.Frozen(self.task, self.spec, neat, setup.scaling)
+        self._compiled = None
+
+    # -- state -----------------------------------------------------------------
+
+    def initial_state(self) -> dict[str, Any]:
+        """The trainer state before generation 1 (fixed shapes throughout).
+
+        ``neat``: the whole NeatState; ``totals``: int64 run counters; ``solution``:
+        the solving network (generation 0 = none yet) with its episode's trace;
+        ``best``: the highest-scoring network so far with its learned weights;
+        ``obs_stats``: the running observation statistics.
+        """
+        neat_state = on_default_device(G.init(self.k_init, self.neat))
+        # Lowered from shapes alone: the program's own placement is the mesh's.
+        self._lowered = _run_groups.lower(*_abstract(self._group_args(
+            neat_state.population, self._gen_key(1), self._obs0())))
+        genome = jax.tree.map(lambda x: np.zeros(x.shape[1:], x.dtype),
+                              neat_state.population)
+        trace = np.zeros((self.spec.max_steps, len(self.spec.trace_fields)), np.float32)
+        zero_i = np.zeros((), np.int64)
+        return {
+            "neat": neat_state,
+            "totals": {k: zero_i for k in _TOTALS},
+            "solution": {"generation": zero_i, "genome": genome, "trace": trace,
+                         "length": zero_i, "return": np.zeros((), np.float32)},
+            "best": {"generation": zero_i, "genome": genome,
+                     "score": np.asarray(-np.inf, np.float32)},
+            "obs_stats": jax.device_get(self._obs0()),
+        }
+
+    def _obs0(self) -> observe.ObsStats:
+        return observe.initial_stats(self.spec.n_obs)
+
+    def _gen_key(self, gen: int) -> jax.Array:
+        return jax.random.fold_in(self.k_run, gen)
+
+    def _group_args(self, pop, key, stats) -> tuple:
+        return (pop, key, self.hp, self.task, self.params, self.spec, self.engine,
+                self.neat, self.setup.scaling, stats, self.mesh)
+
+    def done(self, state: dict[str, Any]) -> bool:
+        """Solved."""
+        return bool(state["solution"]["generation"])
+
+    def describe(self, step: int, state: dict[str, Any]) -> str:
+        """``g/G generations``."""
+        return f"{step}/{self.total} generations"
+
+    def checkpoint_meta(self, state: dict[str, Any]) -> dict[str, Any]:
+        """The solving generation, if any."""
+        return {"solved_generation": int(state["solution"]["generation"]) or None}
+
+    def bar(self, step: int, state: dict[str, Any]) -> tuple[int, int, str]:
+        """Generations."""
+        return step, self.total, "generations"
+
+    def note(self, record: dict[str, Any]) -> str:
+        """Best fitness and speed."""
+        solved = "  SOLVED" if record["solved"] else ""
+        return (f"best {record['best_fitness']:7.3f}  longest "
+                f"{record['longest_episode_steps']:5d} steps  "
+                f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s{solved}")
+
+    # -- one generation ----------------------------------------------------------
+
+    def _play(self, pop: G.Population, gen: int, stats: Any) -> NQ.GenerationResult:
+        """The generation's episodes: compiled on first use, run on the mesh."""
+        if self._compiled is None:
+            self._compiled = self._lowered.compile()
+        out = call_placed(self._compiled, pop, self._gen_key(gen), self.hp,
+                          self.params, stats)
+        return jax.block_until_ready(_merge_groups(out, self.engine.fitness))
+
+    def run_step(self, state: dict[str, Any], gen: int
+                 ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Generation ``gen``: play, test, record, then reproduce unless solved."""
+        t0 = time.perf_counter()
+        neat_state, stats = state["neat"], state["obs_stats"]
+        pop = neat_state.population
+        res = self._play(pop, gen, stats)
+        play_s = time.perf_counter() - t0
+        test = None
+        if self.engine.success == "greedy":
+            test = self._greedy_test(pop, res, gen, stats)
+        solution = self._solution(pop, res, test, gen, stats)
+        state = dict(state, totals=_add_totals(state["totals"], res, test),
+                     best=self._best(state["best"], pop, res, gen))
+        record = self._record(gen, res, test, play_s, neat_state)
+        if solution is not None:
+            return dict(state, solution=solution), record
+        pop = _inherit(pop, res.weights, self.engine.lamarckian)
+        neat_state, metrics = G.tell(neat_state._replace(population=pop),
+                                     res.fitness, None, self.neat)
+        state["neat"] = neat_state
+        if self.setup.scaling.mode == "running":
+            state["obs_stats"] = jax.device_get(_merge_stats(stats, res.obs_sums))
+        return state, {**record, **_tell_metrics(jax.device_get(metrics))}
+
+    def _greedy_test(self, pop: G.Population, res: NQ.GenerationResult, gen: int,
+                     stats: Any) -> dict[str, Any]:
+        """Every individual's learned network, frozen, from ``greedy_starts``
+        starts; which pass them all."""
+        t0 = time.perf_counter()
+        n, p = self.greedy_starts, self.neat.pop_size
+        keys = candidate_keys(jax.random.fold_in(self._gen_key(gen), 0x6EED), n)
+
+        def rep(x):
+            return jnp.repeat(x, n, axis=0)
+
+        out = jax.device_get(_frozen(
+            rep(res.weights), rep(pop.node_kind), rep(_iters(pop)), jnp.tile(keys, p),
+            self.frozen, self.params, self.hp, stats))
+        return {"passed": out.success.reshape(p, n).all(-1), "keys": keys,
+                "returns": out.ret.reshape(p, n), "env_steps": int(out.length.sum()),
+                "episodes": n * p, "seconds": time.perf_counter() - t0}
+
+    def _solution(self, pop, res, test, gen, stats) -> dict[str, Any] | None:
+        """The solution record of generation ``gen``, or None if unsolved."""
+        if test is None:
+            sol = res.solution
+            if not bool(sol.found):
+                return None
+            ind, w = int(sol.individual), sol.weights
+            trace, length, ret = (np.asarray(sol.trace), int(sol.length),
+                                  float(sol.ret))
+        else:
+            if not test["passed"].any():
+                return None
+            score = np.where(test["passed"], np.asarray(res.score), -np.inf)
+            ind = int(np.argmax(score))
+            w = res.weights[ind]
+            genome = G.take(pop, ind)
+            rows, rewards, live, _ = jax.device_get(_rollouts(
+                w, genome, self.frozen, self.params, self.hp, test["keys"][:1],
+                jnp.zeros((1,), jnp.float32), stats))
+            length = int(live[0].sum())
+            trace, ret = rows[0], float(rewards[0].sum())
+        genome = jax.device_get(_write_back(G.take(pop, ind), w))
+        return {"generation": np.asarray(gen, np.int64), "genome": genome,
+                "trace": trace, "length": np.asarray(length, np.int64),
+                "return": np.asarray(ret, np.float32)}
+
+    def _best(self, best, pop, res, gen) -> dict[str, Any]:
+        """The best-network record after this generation (highest score)."""
+        score = np.asarray(res.score)
+        ind = int(np.argmax(score))
+        if not score[ind] > float(best["score"]):
+            return best
+        genome = jax.device_get(_write_back(G.take(pop, ind), res.weights[ind]))
+        return {"generation": np.asarray(gen, np.int64), "genome": genome,
+                "score": np.asarray(score[ind], np.float32)}
+
+    def _record(self, gen, res, test, seconds, neat_state) -> dict[str, Any]:
+        """The generation's ``metrics.jsonl`` line (tell's metrics come after)."""
+        c = jax.device_get(res.counts)
+        env_steps = int(c.env_steps)
+        ids, sizes = G.species_sizes(neat_state)
+        record = {
+            "generation": gen,
+            "best_fitness": float(np.max(res.fitness)),
+            "mean_fitness": float(np.mean(res.fitness)),
+            "best_score": float(np.max(res.score)),
+            "mean_score": float(np.mean(res.score)),
+            "episodes": int(c.episodes),
+            "env_steps": env_steps,
+            "lane_utilisation": env_steps / max(int(c.lane_steps), 1),
+            "nan_episodes": int(c.nan_episodes),
+            "longest_episode_steps": int(c.longest),
+            "best_episode_return": _finite_or_none(float(c.best_return)),
+            "progress": float(c.progress),
+            "online_success": bool(res.solution.found),
+            "species_ids": ids,
+            "species_sizes": sizes,
+            "env_steps_per_s": env_steps / max(seconds, 1e-9),
+        }
+        if test is not None:
+            record.update(solved=bool(test["passed"].any()),
+                          greedy_passed=int(test["passed"].sum()),
+                          greedy_best_return=float(test["returns"].min(-1).max()),
+                          greedy_episodes=test["episodes"],
+                          greedy_env_steps=test["env_steps"],
+                          greedy_test_s=test["seconds"])
+        else:
+            record["solved"] = bool(res.solution.found)
+        return record
+
+    # -- the end -----------------------------------------------------------------
+
+    def finish(self, state: dict[str, Any], steps: int, timing: dict[str, float]
+               ) -> dict[str, Any]:
+        """Write the solution (or best) network, the episodes and the summary."""
+        return artefacts.finish_neatq(self, state, steps, timing)
+
+
+def _abstract(args: tuple) -> tuple:
+    """``args`` with every array replaced by its shape and dtype."""
+    def leaf(x):
+        if isinstance(x, jax.Array):
+            return jax.ShapeDtypeStruct(x.shape, x.dtype)
+        return x
+
+    return tuple(jax.tree.map(leaf, a) if i not in (3, 5, 6, 7, 8, 10) else a
+                 for i, a in enumerate(args))
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if np.isfinite(x) else None
+
+
+def _tell_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The NEAT metrics of a ``metrics.jsonl`` line (none in a solving generation)."""
+    keep = ("species", "threshold", "mean_hidden_nodes", "mean_enabled_connections",
+            "best_hidden_nodes", "best_enabled_connections", "skipped_add_node",
+            "skipped_add_connection", "nonfinite_fitness")
+    return {k: metrics[k].item() for k in keep if k in metrics}
+
+
+def _add_totals(totals: dict[str, Any], res: NQ.GenerationResult,
+                test: dict[str, Any] | None) -> dict[str, Any]:
+    """The run totals after generation ``res``, as int64 numpy scalars."""
+    c = jax.device_get(res.counts)
+    add = {"env_steps": c.env_steps, "episodes": c.episodes,
+           "lane_steps": c.lane_steps, "nan_episodes": c.nan_episodes,
+           "greedy_episodes": test["episodes"] if test else 0,
+           "greedy_env_steps": test["env_steps"] if test else 0}
+    return {k: np.asarray(int(totals[k]) + int(add[k]), np.int64) for k in _TOTALS}
+
+
+class NeatQExperiment:
+    """A NEAT+Q experiment: its config schema and how to build its task.
+
+    ``make_setup(cfg) -> TaskSetup`` builds the task from a resolved config (and
+    raises ConfigError on values it cannot use); ``defaults`` are the ``[neat]``
+    defaults besides the sizes the task fixes.
+    """
+
+    resumable = True
+
+    def __init__(self, name: str, schema: C.Schema,
+                 make_setup: Callable[[C.Config], TaskSetup]):
+        self.name, self.schema, self.make_setup = name, schema, make_setup
+
+    def setup(self, cfg: C.Config) -> tuple[TaskSetup, G.NeatParams]:
+        """The task and the NEAT parameters of a resolved config."""
+        setup = self.make_setup(cfg)
+        spec = base.episode_spec(setup.task, setup.params)
+        neat = sections.neat_params(cfg["neat"], spec.n_obs, spec.num_actions)
+        return setup, neat
+
+    def validate(self, cfg: C.Config) -> None:
+        """Every check that needs the task, before a run directory is written."""
+        setup, neat = self.setup(cfg)
+        spec = base.episode_spec(setup.task, setup.params)
+        sections.validate_engine(cfg, neat.pop_size, spec.has_success)
+        bounds = (len(setup.scaling.low), len(setup.scaling.high))
+        if setup.scaling.mode == "clip" and bounds != (spec.n_obs, spec.n_obs):
+            raise C.ConfigError(
+                f"observation.low/high: the task's observations have {spec.n_obs} "
+                f"entries, the config gives {len(setup.scaling.low)} and "
+                f"{len(setup.scaling.high)} bounds")
+
+    def program(self, cfg: C.Config, run: RunDir, progress: Any = None
+                ) -> NeatQProgram:
+        """The training program of a validated config."""
+        setup, neat = self.setup(cfg)
+        return NeatQProgram(cfg, run, setup, neat, progress)
+
+    def evaluate(self, run: RunDir, cfg: C.Config, perturb: int) -> dict[str, Any]:
+        """``neatq evaluate``: judge the run's saved network frozen (writes nothing)."""
+        data = artefacts.read_network(run)
+        program = self.program(cfg, run)
+        genome = artefacts.genome_of(data, program.neat, run)
+        stats = artefacts.stats_of(data, program.spec.n_obs)
+        out = artefacts.judge_network(genome, program, stats, None, perturb)
+        return {"task": cfg["task"], "network": data.get("kind", "solution"), **out}

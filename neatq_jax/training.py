@@ -1,0 +1,229 @@
+"""The one resumable training loop of every experiment, with reporter hooks.
+
+An experiment is a :class:`Program`: a trainer-state pytree and a ``run_step``
+that advances it by one unit (a NEAT generation, or a compiled chunk of tabular
+episodes) and returns that step's ``metrics.jsonl`` record. :func:`train` runs it:
+
+1. restore the latest checkpoint (``--resume``) or save the initial state as
+   checkpoint 0;
+2. step until the program is done or out of steps; after each step the hooks see
+   the record (:class:`MetricsHook` appends it to ``metrics.jsonl``,
+   :class:`ProgressHook` prints progress), then the state is checkpointed every
+   ``checkpoint.every`` steps and always after the last;
+3. on SIGINT/SIGTERM, finish the current step, save and raise
+   :class:`~neatq_jax.checkpoint.Interrupted`;
+4. ``program.finish`` writes the artefacts and the summary; the hooks' ``end``
+   runs last (the report).
+
+A step is a pure function of (state, step number), so a resumed run ends
+bit-identical to an uninterrupted one except the program's ``wall_time_fields``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any, Protocol
+
+import jax
+
+from neatq_jax import config as C
+from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted
+from neatq_jax.progress import Progress
+from neatq_jax.rundir import RunDir
+
+
+class Program(Protocol):
+    """What :func:`train` needs of an experiment."""
+
+    unit: str  # what a step is, plural: "generations", "chunks"
+    total: int  # steps of a whole run
+    wall_time_fields: tuple[str, ...]  # summary/metrics fields that measure time
+
+    def initial_state(self) -> Any:
+        """The trainer state before step 1 (fixed shapes: one restore template)."""
+
+    def run_step(self, state: Any, step: int) -> tuple[Any, dict[str, Any]]:
+        """Step number ``step`` (from 1): the new state and its metrics record."""
+
+    def done(self, state: Any) -> bool:
+        """Whether the run is over before ``total`` (e.g. solved)."""
+
+    def describe(self, step: int, state: Any) -> str:
+        """How far a restored run had got, in words."""
+
+    def note(self, record: dict[str, Any]) -> str:
+        """A short progress note about one step's record."""
+
+    def bar(self, step: int, state: Any) -> tuple[int, int, str]:
+        """``(done, total, unit)`` for the progress bar after ``step`` steps."""
+
+    def checkpoint_meta(self, state: Any) -> dict[str, Any]:
+        """Extra JSON fields of a checkpoint's metadata."""
+
+    def finish(self, state: Any, steps: int, timing: dict[str, float]
+               ) -> dict[str, Any]:
+        """Write the artefacts; return the summary (``timing``: wall and compile
+        seconds of the whole run)."""
+
+
+class Hook:
+    """A reporter on the loop (neat-python's ``BaseReporter``); override any."""
+
+    def start(self, program: Program, step: int, state: Any) -> None:
+        """Training begins (or resumes) after ``step`` steps, at ``state``."""
+
+    def after_step(self, program: Program, step: int, state: Any,
+                   record: dict[str, Any]) -> None:
+        """Step ``step`` finished with ``record`` (before its checkpoint)."""
+
+    def end(self, program: Program, summary: dict[str, Any]) -> None:
+        """The run finished and its summary is written."""
+
+
+class MetricsHook(Hook):
+    """Appends each step's record to ``metrics.jsonl``."""
+
+    def __init__(self, run: RunDir):
+        self.run = run
+
+    def after_step(self, program, step, state, record):
+        """One JSON line per step."""
+        self.run.append_metrics(record)
+
+
+class ProgressHook(Hook):
+    """A progress bar or line per step (:class:`~neatq_jax.progress.Progress`)."""
+
+    def __init__(self, progress: Progress):
+        self.progress = progress
+
+    def start(self, program, step, state):
+        """Begin the bar (in the program's own units)."""
+        _, total, unit = program.bar(step, state)
+        self.progress.start(total, unit)
+
+    def after_step(self, program, step, state, record):
+        """Update the bar with the program's note."""
+        self.progress.update(program.bar(step, state)[0], program.note(record))
+
+    def end(self, program, summary):
+        """End the bar's line."""
+        self.progress.finish()
+
+
+# JAX reports how long it traces, lowers and compiles each program; the sum is
+# this process's compile time (a persistent-cache hit skips the compile).
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
+                   "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                   "/jax/core/compile/backend_compile_duration")
+_compiled = {"seconds": 0.0, "listening": False}
+_lock = threading.Lock()
+
+
+def _on_event(name: str, seconds: float, **_: Any) -> None:
+    if name in _COMPILE_EVENTS:
+        with _lock:
+            _compiled["seconds"] += seconds
+
+
+def compile_seconds() -> float:
+    """JAX's compile time in this process since :func:`compile_seconds` was first
+    called (it starts listening then)."""
+    with _lock:
+        if not _compiled["listening"]:
+            jax.monitoring.register_event_duration_secs_listener(_on_event)
+            _compiled["listening"] = True
+        return _compiled["seconds"]
+
+
+class Clock:
+    """Wall and compile time of a run across its sessions (resumes)."""
+
+    def __init__(self):
+        self.compile0 = compile_seconds()
+        self.start = time.perf_counter()
+        self.prior_wall = self.prior_compile = 0.0
+
+    def wall(self) -> float:
+        """Seconds of the whole run so far, earlier sessions included."""
+        return self.prior_wall + time.perf_counter() - self.start
+
+    def compile(self) -> float:
+        """Compile seconds of the whole run so far (trace, lower, compile)."""
+        return self.prior_compile + compile_seconds() - self.compile0
+
+
+def _save(ckpt: Checkpointer, clock: Clock, program: Program, step: int, state: Any,
+          force: bool = False) -> bool:
+    """Checkpoint ``state`` as ``step`` if due (or ``force``)."""
+    extra = {"compile_time_s": clock.compile(), **program.checkpoint_meta(state)}
+    return ckpt.save(step, state, wall_time_s=clock.wall(), extra=extra, force=force)
+
+
+def _begin(ckpt: Checkpointer, clock: Clock, program: Program, state: Any, *,
+           resume: bool, force: bool, progress: Progress) -> tuple[int, Any]:
+    """Restore the latest checkpoint (``resume``) or save ``state`` as step 0."""
+    if not resume:
+        _save(ckpt, clock, program, 0, state, force=True)
+        return 0, state
+    restored = ckpt.resume(state, force=force)
+    clock.prior_wall = restored.metadata["wall_time_s"]
+    clock.prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
+    progress.message(f"neatq: resuming from checkpoint {restored.step} "
+                     f"({program.describe(restored.step, restored.state)})")
+    return restored.step, restored.state
+
+
+def train(program: Program, cfg: C.Config, run: RunDir, progress: Progress, *,
+          resume: bool = False, force: bool = False,
+          hooks: list[Hook] | None = None) -> dict[str, Any]:
+    """Run ``program`` to its end into ``run``; return the summary it wrote.
+
+    ``hooks`` default to metrics and progress; ``resume`` continues from the
+    latest good checkpoint, ``force`` accepts a config other than the saved one.
+    """
+    hooks = [MetricsHook(run), ProgressHook(progress)] if hooks is None else hooks
+    clock = Clock()
+    state = program.initial_state()
+    with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
+        step, state = _begin(ckpt, clock, program, state, resume=resume,
+                             force=force, progress=progress)
+
+        def interrupt() -> Interrupted:
+            _save(ckpt, clock, program, step, state, force=True)
+            return Interrupted(stop.signum, run.path,
+                               f"after {program.describe(step, state)}")
+
+        for hook in hooks:
+            hook.start(program, step, state)
+        while step < program.total and not program.done(state):
+            if stop.requested:  # arrived before this step
+                raise interrupt()
+            state, record = program.run_step(state, step + 1)
+            step += 1
+            record["wall_time_s"] = clock.wall()
+            for hook in hooks:
+                hook.after_step(program, step, state, record)
+            if stop.requested:
+                raise interrupt()
+            # The step that ends the run is always saved (it holds the record).
+            _save(ckpt, clock, program, step, state, force=program.done(state))
+        _save(ckpt, clock, program, step, state, force=True)
+    timing = {"wall_time_s": clock.wall(), "compile_time_s": clock.compile()}
+    summary = program.finish(state, step, timing)
+    summary = {**summary, **timing,
+               "wall_time_fields": list(program.wall_time_fields)}
+    run.write_json("summary.json", summary)
+    for hook in hooks:
+        hook.end(program, summary)
+    return summary
+
+
+def train_config(cfg: C.Config, experiment: Any, run: RunDir,
+                 progress: Progress | None = None, **kwargs: Any) -> dict[str, Any]:
+    """Train a resolved, validated config of ``experiment`` (from
+    :func:`neatq_jax.experiments.load`) into ``run``; return the summary."""
+    progress = progress or Progress(quiet=True)
+    return train(experiment.program(cfg, run, progress), cfg, run, progress,
+                 **kwargs)
