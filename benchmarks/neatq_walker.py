@@ -1,72 +1,202 @@
-"""NEAT+Q walker: env-steps/s, time per generation and time to a 30 s walk.
+"""NEAT+Q walker speed: a lane-step profile, sustained generations, time to a walk.
 
-    python benchmarks/neatq_walker.py                 # 3 seeds, full thesis settings
-    python benchmarks/neatq_walker.py --seeds 0 1 2 3 4 --lanes 100 250
+    python benchmarks/neatq_walker.py --profile        # where a lane-step goes
+    python benchmarks/neatq_walker.py --throughput     # whole generations vs physics
+    python benchmarks/neatq_walker.py --seeds 0 1 2 3 4  # time to the first walk
 
-Each seed runs ``neatq train configs/walker_neatq.toml`` in-process (into a temporary
-run directory) until the first 30 s episode. The thesis needed 23 generations and
-12 h 20 min of MATLAB (about 32 min per generation). Lane utilisation is useful
-environment steps / (loop steps × lanes). The reduced-form vs DAE physics speed is
-measured side by side by ``benchmarks/walker_physics.py``.
+``--profile`` runs each phase of the engine's step alone on one selection group's
+lanes, on the population of generation ``--generation`` of a real run
+(benchmarks/_walker_profile.py). ``--throughput`` runs ``--generations`` whole
+generations of the config (the first one compiles and is reported apart) and, in the
+same process, a physics-only loop of the same lanes, so their ratio survives machine
+noise. ``--seeds`` times ``neatq train CONFIG --seed N`` in a fresh process per seed,
+first with an empty (cold) compilation cache, then again with the warm cache.
+The config is ``--config`` (default: the thesis comparison config).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 # Before JAX starts: one XLA host device per core, so selection groups run in parallel.
 import neatq_jax._host_devices  # noqa: F401
 
+# isort: split
+import jax
+import jax.numpy as jnp
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import print_machine  # noqa: E402
+from _walker_profile import profile  # noqa: E402
 
 from neatq_jax import experiments  # noqa: E402
 from neatq_jax.rundir import RunDir  # noqa: E402
+from neatq_jax.tasks import base  # noqa: E402
 from neatq_jax.training import train_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 THESIS_S = 12 * 3600 + 20 * 60
 THESIS_PER_GEN_S = THESIS_S / 23
+DEFAULT_CONFIG = "walker_neatq_thesis"
 
 
-def run_seed(seed: int, lanes: int, overrides: list[str]) -> dict:
-    """Train one seed to the first 30 s walk; return its summary."""
-    cfg, exp = experiments.load(
-        ROOT / "configs" / "walker_neatq.toml",
-        [f"neatq.lanes={lanes}", *overrides], seed)
+def _program(config: str, overrides: list[str], seed: int = 0):
+    cfg, exp = experiments.load(config, overrides, seed)
+    run = RunDir.create(Path(tempfile.mkdtemp()) / "run")
+    return exp.program(cfg, run)
+
+
+def run_profile(args) -> None:
+    """Print µs per lane-step of each phase."""
+    program = _program(args.config, args.overrides)
+    state = program.initial_state()
+    for gen in range(1, args.generation):
+        if program.done(state):
+            break
+        state, _ = program.run_step(state, gen)
+    pop = state["neat"].population
+    hidden = float(jnp.mean(jnp.sum(pop.node_kind == 3, -1)))
+    r = profile(program, pop, args.steps)
+    print(f"profile: generation {args.generation} population (mean {hidden:.2f} "
+          f"hidden nodes), {r['lanes']} lanes of one group, {args.steps} steps; "
+          "µs per lane-step, one core")
+    for name in ("physics", "forward", "td", "act", "step"):
+        print(f"  {name:>8}: {r[name]:7.3f} µs")
+    rest = r["step"] - r["forward"] - r["td"] - r["act"]
+    print(f"  act − physics (ε-greedy, trace, selects): {r['act'] - r['physics']:.3f} "
+          f"µs; step − forward − td − act (noise, solution, switching): {rest:.3f} µs")
+    print(f"  => {1 / r['step']:.2f} M lane-steps/s per core")
+
+
+def physics_rate(program, lanes: int, steps: int = 2000) -> float:
+    """Walker transitions per second of a physics-only loop over ``lanes`` lanes."""
+    task, params = program.task, program.params
+    keys = jax.random.split(jax.random.key(0), lanes)
+    _, env = jax.vmap(lambda k: base.reset(task, k, params))(keys)
+
+    @jax.jit
+    def run(env):
+        def body(i, env):
+            act = (i + jnp.arange(lanes, dtype=jnp.int32)) % task.num_actions
+            return jax.vmap(lambda k, s, a: base.transition(task, k, s, a, params)[1])(
+                keys, env, act)
+        return jax.lax.fori_loop(0, steps, body, env)
+
+    jax.block_until_ready(run(env))
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(env))
+    return lanes * steps / (time.perf_counter() - t0)
+
+
+def run_throughput(args) -> None:
+    """Whole generations of the config, and physics alone, side by side."""
+    program = _program(args.config, args.overrides)
+    state = program.initial_state()
+    rows = []
+    for gen in range(1, args.generations + 1):
+        t0 = time.perf_counter()
+        state, record = program.run_step(state, gen)
+        rows.append((gen, time.perf_counter() - t0, record))
+        if program.done(state):
+            break
+    devices = 1 if program.mesh is None else program.mesh.size
+    lanes = program.engine.num_lanes(program.neat.pop_size) // program.engine.groups
+    phys = physics_rate(program, lanes)
+    print(f"{args.config}: {program.engine.groups} groups of {lanes} lanes on "
+          f"{devices} devices")
+    first = rows[0]
+    print(f"  generation 1 (compiles): {first[1]:.2f} s")
+    rest = [r for r in rows[1:] if not r[2]["solved"]] or rows[1:]
+    if not rest:
+        print("  (solved in generation 1: nothing sustained to report)")
+        return
+    steps = sum(r[2]["env_steps"] for r in rest)
+    wall = sum(r[1] for r in rest)
+    play = sum(r[2]["env_steps"] / r[2]["env_steps_per_s"] for r in rest)
+    print(f"  generations {rest[0][0]}-{rest[-1][0]}: {steps:,} env-steps in "
+          f"{wall:.2f} s whole ({steps / wall / 1e6:.2f} M env-steps/s), engine calls "
+          f"{play:.2f} s ({steps / play / 1e6:.2f} M/s), {wall / len(rest):.2f} s a "
+          f"generation")
+    print(f"  physics alone, {lanes} lanes, one device: {phys / 1e6:.2f} M steps/s; "
+          f"engine per device {steps / play / devices / 1e6:.2f} M/s = "
+          f"{steps / play / devices / phys:.2f} of physics")
+
+
+def run_seed(seed: int, lanes: int, overrides: list[str],
+             config: str = DEFAULT_CONFIG) -> dict:
+    """Train one seed in this process into a temporary run dir; its summary."""
+    cfg, exp = experiments.load(config, [f"neatq.lanes={lanes}", *overrides], seed)
     with tempfile.TemporaryDirectory() as tmp:
         return train_config(cfg, exp, RunDir.create(Path(tmp) / "run"))
 
 
+def _train(config: str, seed: int, cache: str, out: Path) -> dict:
+    env = {**os.environ, "NEATQ_CACHE_DIR": cache}
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "neatq_jax.cli", "train", config,
+                           "--seed", str(seed), "--out", str(out), "--quiet",
+                           "--force"], env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode:
+        raise SystemExit(done.stderr)
+    return {**json.loads((out / "summary.json").read_text()), "process_s": wall}
+
+
+def run_seeds(args) -> None:
+    """Each seed in a fresh process, cold then warm compilation cache."""
+    print(f"{'seed':>4} {'solved':>6} {'gen':>4} {'cold s':>7} {'warm s':>7} "
+          f"{'compile s (cold)':>16} {'s/gen':>6} {'M steps/s':>9}")
+    cold_t, warm_t = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in args.seeds:
+            cache = str(Path(tmp) / f"cache{seed}")
+            cold = _train(args.config, seed, cache, Path(tmp) / f"c{seed}")
+            warm = _train(args.config, seed, cache, Path(tmp) / f"w{seed}")
+            cold_t.append(cold["process_s"])
+            warm_t.append(warm["process_s"])
+            per_gen = ((cold["wall_time_s"] - cold["compile_time_s"])
+                       / cold["generations_run"])
+            print(f"{seed:>4} {str(cold['solved']):>6} "
+                  f"{cold['generation_solved'] or '-':>4} {cold['process_s']:>7.1f} "
+                  f"{warm['process_s']:>7.1f} {cold['compile_time_s']:>16.1f} "
+                  f"{per_gen:>6.2f} {cold['env_steps_per_s'] / 1e6:>9.3f}")
+    for name, times in (("cold", cold_t), ("warm", warm_t)):
+        med = statistics.median(times)
+        print(f"median {name}: {med:.1f} s (range {min(times):.1f}-{max(times):.1f})"
+              f" -> {THESIS_S / med:.0f}x the thesis' 12 h 20 min")
+
+
 def main() -> None:
-    """Print one row per seed and the median time to solution."""
+    """Parse the mode and run it."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--lanes", type=int, nargs="+", default=[100])
+    parser.add_argument("--config", default=DEFAULT_CONFIG)
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="SECTION.KEY=VALUE")
+    parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--generation", type=int, default=5,
+                        help="--profile: the population of this generation")
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--throughput", action="store_true")
+    parser.add_argument("--generations", type=int, default=6)
+    parser.add_argument("--seeds", type=int, nargs="+")
     args = parser.parse_args()
     print_machine()
-    print(f"{'lanes':>5} {'seed':>4} {'solved':>6} {'gen':>4} {'wall s':>7} "
-          f"{'s/gen':>6} {'M steps/s':>9} {'util':>5} {'vs 12h20m':>9}")
-    for lanes in args.lanes:
-        times = []
-        for seed in args.seeds:
-            s = run_seed(seed, lanes, args.overrides)
-            per_gen = (s["wall_time_s"] - s["compile_time_s"]) / s["generations_run"]
-            times.append(s["wall_time_s"])
-            print(f"{lanes:>5} {seed:>4} {str(s['solved']):>6} "
-                  f"{s['generation_solved'] or '-':>4} {s['wall_time_s']:>7.1f} "
-                  f"{per_gen:>6.2f} {s['env_steps_per_s'] / 1e6:>9.3f} "
-                  f"{s['lane_utilisation']:>5.3f} {THESIS_S / s['wall_time_s']:>8.0f}x")
-        med = statistics.median(times)
-        print(f"{lanes:>5} median time to solution {med:.1f} s "
-              f"(range {min(times):.1f}-{max(times):.1f} s) -> {THESIS_S / med:.0f}x "
-              f"the thesis' 12 h 20 min (thesis: {THESIS_PER_GEN_S:.0f} s/generation)")
+    if args.profile:
+        run_profile(args)
+    if args.throughput:
+        run_throughput(args)
+    if args.seeds:
+        run_seeds(args)
+    if not (args.profile or args.throughput or args.seeds):
+        parser.error("give --profile, --throughput or --seeds")
 
 
 if __name__ == "__main__":

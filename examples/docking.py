@@ -48,7 +48,8 @@ class Docking(Task):
         return jnp.stack([state.x, state.v]), state
 
     def step_env(self, key, state, action, params):
-        v = state.v + (action - 1) * params.force * params.dt
+        push = action.astype(jnp.float32) - 1.0  # -1, 0 or +1
+        v = state.v + push * params.force * params.dt
         x = state.x + v * params.dt
         at_rest = (jnp.abs(x - params.target) < 0.1) & (jnp.abs(v) < 0.1)
         docked = jnp.where(at_rest, state.docked + 1, 0)

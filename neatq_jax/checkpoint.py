@@ -268,6 +268,10 @@ class Checkpointer:
                 max_to_keep=self.keep,
                 enable_async_checkpointing=False,  # errors surface at save()
                 create=True,
+                # In a multi-process run only process 0 saves (host copies of the
+                # state): orbax must not wait for the others at its barriers.
+                multiprocessing_options=ocp.options.MultiprocessingOptions(
+                    primary_host=0, active_processes={jax.process_index()}),
             )
             try:
                 with _quiet_orbax():
@@ -313,6 +317,8 @@ class Checkpointer:
             return False
         t0 = time.perf_counter()
         state = _storable(state)
+        if jax.process_count() > 1:  # orbax saves process-local arrays as host data
+            state = jax.device_get(state)
         lines, nbytes = self.run.metrics_position()
         meta = {
             "format": FORMAT,
@@ -401,7 +407,8 @@ class Checkpointer:
             raise CheckpointError(f"no checkpoint in {self.run.path}")
         mgr = self._mgr()
         mgr.reload()
-        target = _target(template)
+        target = _target(template if jax.process_count() == 1
+                         else jax.device_get(_storable(template)))
         # Other shapes are the config's doing, not corruption: say so, and
         # neither try nor set aside any checkpoint.
         mismatch = self._shape_mismatch(complete[-1], target)

@@ -14,6 +14,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 # _host_devices must load before JAX does: it sets XLA_FLAGS (one host device/core).
 from neatq_jax import __version__, _host_devices, experiments  # noqa: F401
@@ -22,7 +23,7 @@ from neatq_jax import __version__, _host_devices, experiments  # noqa: F401
 import jax
 
 from neatq_jax import config as C
-from neatq_jax import training
+from neatq_jax import distributed, training
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir, dumps, write_atomic
 
@@ -72,6 +73,12 @@ def _parser() -> argparse.ArgumentParser:
         "accept a config that differs from the saved one",
     )
     train.add_argument("--quiet", action="store_true", help="no progress output")
+    train.add_argument(
+        "--processes", type=int, default=1, metavar="N",
+        help="run as N local processes of one jax.distributed run (selection "
+        "groups over all of them; each gets cores/N host devices). For several "
+        "hosts set NEATQ_COORDINATOR, NEATQ_NUM_PROCESSES and NEATQ_PROCESS_ID "
+        "instead (see the README)")
 
     evaluate = sub.add_parser(
         "evaluate",
@@ -110,9 +117,12 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser(
         "bench",
         add_help=False,
-        help="time the thesis workloads vs the thesis and same-machine peers",
+        help="time the thesis workloads vs the thesis and same-machine peers "
+        "(needs a source checkout)",
         description="Run benchmarks/vs_thesis.py of a source checkout with the "
-        "remaining arguments, e.g. `neatq bench --quick`.",
+        "remaining arguments, e.g. `neatq bench --quick`. It needs the repository "
+        "(git clone, then pip install -e .): an installed wheel has no benchmarks/ "
+        "folder, and then `neatq bench` stops with a one-line error.",
     )
     return parser
 
@@ -138,28 +148,37 @@ def _bench(argv: list[str]) -> int:
 def _train(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise C.ConfigError(f"--seed: must be >= 0, got {args.seed}")
-    if args.resume is not None:
-        return _resume(args)
-    if args.config is None:
+    if args.resume is None and args.config is None:
         raise C.ConfigError("train: give a CONFIG file, or --resume RUN_DIR")
     if args.out is not None and not args.out.strip():
         raise C.ConfigError("--out: empty; give a directory or leave --out out")
+    prepare = _prepare_new if args.resume is None else _prepare_resume
+    cfg, exp, run = (_prepare_shared(args, prepare) if distributed.multi()
+                     else prepare(args))
+    primary = distributed.is_primary()
+    progress = Progress(quiet=args.quiet or not primary)
+    progress.message(f"neatq: task {cfg['task']}, seed {cfg['seed']}, "
+                     f"{'resuming ' if args.resume else ''}run dir {run.path}"
+                     + (f", {jax.process_count()} processes"
+                        if distributed.multi() else ""))
+    program = exp.program(cfg, run, progress)
+    summary = training.train(program, cfg, run, progress,
+                             resume=args.resume is not None, force=args.force)
+    return _finish(summary, run, progress) if primary else 0
+
+
+def _prepare_new(args: argparse.Namespace) -> tuple[C.Config, Any, RunDir]:
+    """A new run: the config, its experiment and a fresh run directory."""
     cfg, exp = experiments.load(args.config, args.overrides, args.seed)
     out = args.out or Path("runs") / (
         f"{Path(str(args.config)).stem}-{time.strftime('%Y%m%d-%H%M%S')}")
     run = RunDir.create(out, force=args.force)
     run.write_config(cfg)
-    progress = Progress(quiet=args.quiet)
-    progress.message(
-        f"neatq: task {cfg['task']}, seed {cfg['seed']}, run dir {run.path}"
-    )
-    program = exp.program(cfg, run, progress)
-    summary = training.train(program, cfg, run, progress)
-    return _finish(summary, run, progress)
+    return cfg, exp, run
 
 
-def _resume(args: argparse.Namespace) -> int:
-    """``train --resume RUN_DIR [CONFIG]``: check the config, then continue."""
+def _prepare_resume(args: argparse.Namespace) -> tuple[C.Config, Any, RunDir]:
+    """``train --resume RUN_DIR [CONFIG]``: the checked config and its run dir."""
     from neatq_jax.checkpoint import CheckpointError, checkpoint_steps  # jax: lazy
 
     if args.out is not None:
@@ -180,14 +199,27 @@ def _resume(args: argparse.Namespace) -> int:
             f"--resume {run.path}: config differs from the run's saved config in: "
             f"{', '.join(changed)}; pass --force to resume with it anyway"
         )
-    progress = Progress(quiet=args.quiet)
-    progress.message(
-        f"neatq: task {cfg['task']}, seed {cfg['seed']}, resuming run dir {run.path}"
-    )
-    program = exp.program(cfg, run, progress)
-    summary = training.train(program, cfg, run, progress, resume=True,
-                             force=args.force)
-    return _finish(summary, run, progress)
+    return cfg, exp, run
+
+
+def _prepare_shared(args: argparse.Namespace, prepare: Any
+                    ) -> tuple[C.Config, Any, RunDir]:
+    """Process 0 prepares the run (config, run directory); the other processes
+    get its resolved config, so they need no file of the run."""
+    if distributed.is_primary():
+        try:
+            cfg, exp, run = prepare(args)
+        except C.ConfigError:
+            distributed.share_text(None)  # the others stop too
+            raise
+        distributed.share_text(f"{run.path}\n{C.to_toml(cfg)}")
+        return cfg, exp, run
+    text = distributed.share_text(None)
+    if text is None:
+        raise SystemExit(2)  # process 0 reports the error
+    path, _, toml = text.partition("\n")
+    cfg, exp = experiments.load_text(toml)
+    return cfg, exp, RunDir(Path(path))
 
 
 def _finish(summary: dict, run: RunDir, progress: Progress) -> int:
@@ -215,6 +247,26 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _launch(args: argparse.Namespace, argv: list[str] | None) -> int:
+    """``train --processes N``: start N local processes of one run."""
+    if not 1 <= args.processes <= distributed.MAX_PROCESSES:
+        raise C.ConfigError(f"--processes: must be in [1, {distributed.MAX_PROCESSES}]"
+                            f", got {args.processes}")
+    if distributed.settings() is not None:
+        raise C.ConfigError(f"--processes: not with {distributed.ENV_COORDINATOR} set "
+                            "(this process is already one of a run)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    rest, skip = [], False
+    for item in argv:  # the same command, without --processes
+        if skip:
+            skip = False
+        elif item == "--processes":
+            skip = True
+        elif not item.startswith("--processes="):
+            rest.append(item)
+    return distributed.launch_local(rest, args.processes)
+
+
 def _config(args: argparse.Namespace) -> int:
     """``neatq config NAME``: the whole resolved config, every field documented."""
     if args.list or not args.name:
@@ -236,6 +288,11 @@ def main(argv: list[str] | None = None) -> int:
     # orbax logs failures as multi-line tracebacks; neatq reports them in one line.
     logging.getLogger("absl").setLevel(logging.CRITICAL)
     try:
+        if args.command == "train" and args.processes != 1:
+            return _launch(args, argv)
+        if distributed.initialize() and args.command != "train":
+            raise C.ConfigError(f"{args.command}: only train runs as several "
+                                "processes")
         if args.command == "train":
             return _train(args)
         if args.command == "evaluate":

@@ -33,7 +33,7 @@ def on_default_device(tree: Any) -> Any:
     the trainer commits its state once, so generation 2 reuses generation 1's
     programs.
     """
-    return jax.device_put(tree, jax.devices()[0])
+    return jax.device_put(tree, jax.local_devices()[0])
 
 
 def call_placed(compiled: Any, *args: Any) -> Any:
@@ -42,7 +42,15 @@ def call_placed(compiled: Any, *args: Any) -> Any:
 
     A compiled call accepts its inputs only in that layout, and its results span
     the mesh; the code around it (NEAT, checkpoints, scoring) keeps everything on
-    one device. On a CPU the moves are copies between host devices.
+    one device. On a CPU the moves are copies between host devices. In a
+    multi-process run (:mod:`neatq_jax.distributed`) the mesh spans every
+    process's devices: each process supplies its shards from its own identical
+    copy of the inputs, and gets the whole result back.
     """
+    from neatq_jax import distributed
+
+    if distributed.multi():  # inputs from every process's copy; results gathered
+        placed = distributed.global_inputs(args, compiled.input_shardings[0])
+        return on_default_device(distributed.gather(compiled(*placed)))
     placed = jax.device_put(args, compiled.input_shardings[0])
     return on_default_device(compiled(*placed))

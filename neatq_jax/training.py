@@ -17,6 +17,11 @@ episodes) and returns that step's ``metrics.jsonl`` record. :func:`train` runs i
 
 A step is a pure function of (state, step number), so a resumed run ends
 bit-identical to an uninterrupted one except the program's ``wall_time_fields``.
+
+In a multi-process run (:mod:`neatq_jax.distributed`) every process runs this loop
+in step; only process 0 has hooks, writes checkpoints and finishes the run, a
+resume restores on process 0 and broadcasts the state, and process 0's stop
+request stops them all after the same step.
 """
 
 from __future__ import annotations
@@ -26,8 +31,10 @@ import time
 from typing import Any, Protocol
 
 import jax
+import numpy as np
 
 from neatq_jax import config as C
+from neatq_jax import distributed
 from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
@@ -156,7 +163,9 @@ class Clock:
 
 def _save(ckpt: Checkpointer, clock: Clock, program: Program, step: int, state: Any,
           force: bool = False) -> bool:
-    """Checkpoint ``state`` as ``step`` if due (or ``force``)."""
+    """Checkpoint ``state`` as ``step`` if due (or ``force``); process 0 only."""
+    if not distributed.is_primary():
+        return False
     extra = {"compile_time_s": clock.compile(), **program.checkpoint_meta(state)}
     return ckpt.save(step, state, wall_time_s=clock.wall(), extra=extra, force=force)
 
@@ -167,12 +176,26 @@ def _begin(ckpt: Checkpointer, clock: Clock, program: Program, state: Any, *,
     if not resume:
         _save(ckpt, clock, program, 0, state, force=True)
         return 0, state
-    restored = ckpt.resume(state, force=force)
-    clock.prior_wall = restored.metadata["wall_time_s"]
-    clock.prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
-    progress.message(f"neatq: resuming from checkpoint {restored.step} "
-                     f"({program.describe(restored.step, restored.state)})")
-    return restored.step, restored.state
+    step, template = 0, state
+    if distributed.is_primary():
+        restored = ckpt.resume(state, force=force)
+        clock.prior_wall = restored.metadata["wall_time_s"]
+        clock.prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
+        progress.message(f"neatq: resuming from checkpoint {restored.step} "
+                         f"({program.describe(restored.step, restored.state)})")
+        step, state = restored.step, restored.state
+    if distributed.multi():
+        step = int(distributed.broadcast(np.int32(step)))
+        state = distributed.broadcast_like(state, template)
+    return step, state
+
+
+def _stop_signal(stop: GracefulStop) -> int | None:
+    """The signal that stops the run now (process 0's, in a multi-process run)."""
+    if not distributed.multi():
+        return stop.signum
+    signum = int(distributed.broadcast(np.int32(stop.signum or 0)))
+    return signum or None
 
 
 def train(program: Program, cfg: C.Config, run: RunDir, progress: Progress, *,
@@ -183,34 +206,39 @@ def train(program: Program, cfg: C.Config, run: RunDir, progress: Progress, *,
     ``hooks`` default to metrics and progress; ``resume`` continues from the
     latest good checkpoint, ``force`` accepts a config other than the saved one.
     """
-    hooks = [MetricsHook(run), ProgressHook(progress)] if hooks is None else hooks
+    if hooks is None:
+        hooks = [MetricsHook(run), ProgressHook(progress)]
+    if not distributed.is_primary():
+        hooks = []
     clock = Clock()
     state = program.initial_state()
     with Checkpointer(run, cfg) as ckpt, GracefulStop() as stop:
         step, state = _begin(ckpt, clock, program, state, resume=resume,
                              force=force, progress=progress)
 
-        def interrupt() -> Interrupted:
+        def interrupt(signum: int) -> Interrupted:
             _save(ckpt, clock, program, step, state, force=True)
-            return Interrupted(stop.signum, run.path,
+            return Interrupted(signum, run.path,
                                f"after {program.describe(step, state)}")
 
         for hook in hooks:
             hook.start(program, step, state)
         while step < program.total and not program.done(state):
-            if stop.requested:  # arrived before this step
-                raise interrupt()
+            if signum := _stop_signal(stop):  # arrived before this step
+                raise interrupt(signum)
             state, record = program.run_step(state, step + 1)
             step += 1
             record["wall_time_s"] = clock.wall()
             for hook in hooks:
                 hook.after_step(program, step, state, record)
-            if stop.requested:
-                raise interrupt()
+            if signum := _stop_signal(stop):
+                raise interrupt(signum)
             # The step that ends the run is always saved (it holds the record).
             _save(ckpt, clock, program, step, state, force=program.done(state))
         _save(ckpt, clock, program, step, state, force=True)
     timing = {"wall_time_s": clock.wall(), "compile_time_s": clock.compile()}
+    if not distributed.is_primary():
+        return {}  # process 0 finishes the run
     summary = program.finish(state, step, timing)
     summary = {**summary, **timing,
                "wall_time_fields": list(program.wall_time_fields)}

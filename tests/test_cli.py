@@ -200,6 +200,15 @@ BAD_SETS = [
     ("groups vs pop", ROOT / "configs/pendulum_neatq.toml", "neatq.groups=3",
      "pop_size 1000 is not a multiple of groups 3"),
     ("groups zero", WALKER, "neatq.groups=0", "neatq.groups: must be >= 1"),
+    # The initial weight range and the mutation width are separate (SPEC §3).
+    ("init weights zero", WALKER, "neat.init_weight_range=0",
+     "init_weight_range=0.0 must be in (0, weight_cap=8.0]"),
+    ("init weights past cap", ROOT / "configs/xor_neat.toml",
+     "neat.init_weight_range=9", "init_weight_range=9.0 must be in (0, weight_cap"),
+    ("mutation width", WALKER, "neat.weight_range=-1",
+     "neat.weight_range: must be >= 0"),
+    ("score", WALKER, "neatq.score=frozen", "one of 'learning', 'greedy'"),
+    ("success", WALKER, "neatq.success=offline", "one of 'online', 'greedy'"),
 ]
 
 

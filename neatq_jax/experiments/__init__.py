@@ -95,6 +95,17 @@ def config_path(name: str | Path) -> Path:
                         "config --list)")
 
 
+def load_text(text: str) -> tuple[C.Config, Experiment]:
+    """A resolved config from its TOML text (another process's), validated."""
+    import tomllib
+
+    raw = tomllib.loads(text)
+    exp = experiment_for(raw.get("task"))
+    cfg = C.resolve(raw, exp.schema)
+    exp.validate(cfg)
+    return cfg, exp
+
+
 def load(path: str | Path, overrides: list[str] | None = None,
          seed: int | None = None) -> tuple[C.Config, Experiment]:
     """Read, override and validate a config file; return it with its experiment."""

@@ -152,7 +152,8 @@ def judge_network(genome: G.Genome, program: Any, stats: Any, run: RunDir | None
     eps = jnp.full((n + 1,), program.hp.epsilon, jnp.float32).at[0].set(0.0)
     w = G.dense_weights(genome)
     rows, rewards, live, won = jax.device_get(_rollouts(
-        w, genome, program.frozen, program.params, program.hp, keys, eps, stats))
+        w, genome, program.frozen, program.setup.standard, program.hp, keys, eps,
+        stats))
     greedy_rows = rows[0][live[0]]
     write_trace(run, "trajectory.csv", greedy_rows, program.spec.trace_fields,
                 setup.scoring.dt)

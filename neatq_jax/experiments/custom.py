@@ -15,13 +15,16 @@ observation space's finite bounds where the task has one).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 import itertools
 import os
 import sys
+from collections.abc import Iterator
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -33,6 +36,10 @@ from neatq_jax.neatq.observe import ObsScaling
 from neatq_jax.tasks import base
 
 MAX_ACTIONS = 64  # discretised continuous actions: every combination is one
+# Default success returns of gymnax environments: Gym's reward thresholds, and
+# CartPole's whole 500 steps. Others need [neatq] target_return.
+TARGET_RETURNS = {"gymnax:CartPole-v1": 500.0, "gymnax:Acrobot-v1": -100.0,
+                  "gymnax:MountainCar-v0": -110.0}
 HUGE = 1e30  # bounds beyond this count as infinite (gymnax uses float32 max)
 
 
@@ -75,21 +82,32 @@ class WrappedTask(base.Task):
         return tuple(getattr(self.inner, "action_names", ()))
 
     def reset_env(self, key, params):
-        return self.inner.reset_env(key, params)
+        with _foreign():
+            return self.inner.reset_env(key, params)
 
     def step_env(self, key, state, action, params):
         if self.grid:
             action = jnp.asarray(self.grid, jnp.float32)[action]
-        return self.inner.step_env(key, state, action, params)
+        with _foreign():
+            return self.inner.step_env(key, state, action, params)
 
     def is_truncated(self, state, params):
         method = getattr(self.inner, "is_truncated", None)
-        if callable(method):
-            return method(state, params)
-        return state.time >= params.max_steps_in_episode
+        with _foreign():
+            if callable(method):
+                return method(state, params)
+            return state.time >= params.max_steps_in_episode
 
     def max_steps(self, params) -> int:
         return base.max_steps(self.inner, params)
+
+
+@contextlib.contextmanager
+def _foreign() -> Iterator[None]:
+    """JAX's standard promotion rules for foreign code (gymnax, a user's task),
+    whatever the caller set (the package's own tests run strict)."""
+    with jax.numpy_dtype_promotion("standard"), jax.numpy_rank_promotion("allow"):
+        yield
 
 
 def _load_gymnax(name: str) -> tuple[Any, Any]:
@@ -124,21 +142,29 @@ def _load_user(spec: str) -> Any:
     obj = getattr(module, attr, None)
     if obj is None:
         raise C.ConfigError(f"task: module {module_name!r} has no {attr!r}")
-    if isinstance(obj, type) or (callable(obj) and base.missing_methods(obj)):
+    # A class is checked before it is built; a factory function after.
+    missing = base.missing_methods(obj)
+    if (isinstance(obj, type) and not missing) or (
+            not isinstance(obj, type) and callable(obj) and missing):
         try:
             obj = obj()
         except Exception as err:
             raise C.ConfigError(f"task: {spec} could not be built ({err})") from None
-    missing = base.missing_methods(obj)
+        missing = base.missing_methods(obj)
     if missing:
         raise C.ConfigError(f"task: {spec} does not follow the task protocol "
                             f"(neatq_jax.tasks.base): it lacks {', '.join(missing)}")
     return obj
 
 
+def _action_space(env: Any, params: Any) -> Any:
+    """The task's action space, or None if it has none."""
+    return env.action_space(params) if hasattr(env, "action_space") else None
+
+
 def _action_grid(env: Any, params: Any, bins: int, key: str) -> tuple:
     """The discretised actions of a continuous action space (empty if discrete)."""
-    space = env.action_space(params) if hasattr(env, "action_space") else None
+    space = _action_space(env, params)
     low = getattr(space, "low", None)
     if space is None or low is None:
         if bins:
@@ -198,7 +224,10 @@ class ForeignTask:
             self.env = _load_user(key)
             params = self.env.default_params
         self.params = params
-        probe = WrappedTask(key, self.env)
+        # Continuous actions get their grid from the config; one value probes.
+        low = getattr(_action_space(self.env, params), "low", None)
+        probe_grid = () if low is None else (tuple(np.ravel(low).astype(float)),)
+        probe = WrappedTask(key, self.env, probe_grid)
         try:
             spec = base.episode_spec(probe, params)
         except Exception as err:  # the user's functions failed to trace
@@ -209,17 +238,18 @@ class ForeignTask:
         self.schema = self._schema(spec)
 
     def _schema(self, spec: base.EpisodeSpec) -> C.Schema:
-        n_out = max(spec.num_actions, 1)
-        fixed = spec.n_obs + 1 + n_out
-        defaults = G.NeatParams(n_inputs=spec.n_obs, n_outputs=n_out, pop_size=150,
-                                n_max=fixed + 12, c_max=(spec.n_obs + 1) * n_out + 48)
+        defaults = G.NeatParams(n_inputs=spec.n_obs, n_outputs=spec.num_actions,
+                                pop_size=150, n_max=spec.n_obs + 1 + spec.num_actions,
+                                c_max=(spec.n_obs + 1) * spec.num_actions)
         return {
             C.TOP: sections.top_fields(self.key),
             "env": _param_fields(self.params),
             "observation": sections.observation_section(
                 "bounds" if self.has_bounds else "none"),
-            "neat": sections.neat_section(defaults),
-            "neatq": sections.neatq_section(5, 0, success="greedy", fitness="shift"),
+            "neat": sections.neat_section(defaults, auto_sizes=True),
+            "neatq": sections.neatq_section(
+                5, 0, success="greedy", fitness="shift",
+                target_return=TARGET_RETURNS.get(self.key)),
             "quirks": sections.quirks_section(),
             "checkpoint": sections.checkpoint_section(),
         }
@@ -241,7 +271,7 @@ class ForeignTask:
         scaling = ObsScaling(obs["scaling"], low, high, obs["clip"])
         scoring = Scoring(base.episode_spec(task, params).trace_fields, 1.0,
                           lambda rows: {})
-        return TaskSetup(task, params, scaling, scoring, params, {})
+        return TaskSetup(task, params, scaling, scoring, params, params, {})
 
 
 def experiment(key: str) -> NeatQExperiment:

@@ -56,13 +56,20 @@ class Scoring(NamedTuple):
 
 
 class TaskSetup(NamedTuple):
-    """A NEAT+Q experiment's task, as built from a resolved config."""
+    """A NEAT+Q experiment's task, as built from a resolved config.
+
+    Three params of one task: ``params`` for the learning episodes (their starts
+    may be perturbed for training), ``standard`` for the task's standard start
+    (the greedy test, the trajectory, the exploring replays) and ``perturbed`` for
+    robustness (``neatq evaluate --perturb``, ``neatq.greedy_perturbed``).
+    """
 
     task: Any
     params: Any
     scaling: observe.ObsScaling
     scoring: Scoring
-    perturbed: Any  # params whose resets perturb the start (evaluate --perturb)
+    standard: Any
+    perturbed: Any
     thesis: dict[str, Any]
 
 
@@ -124,6 +131,11 @@ class NeatQProgram:
 
     def __init__(self, cfg: C.Config, run: RunDir, setup: TaskSetup,
                  neat: G.NeatParams, progress: Any = None):
+        # Python scalars in a task's params become arrays once: every compiled
+        # program then sees the same argument types.
+        setup = setup._replace(params=_as_arrays(setup.params),
+                               standard=_as_arrays(setup.standard),
+                               perturbed=_as_arrays(setup.perturbed))
         self.cfg, self.run, self.setup, self.neat = cfg, run, setup, neat
         self.task, self.params = setup.task, setup.params
         self.spec = base.episode_spec(self.task, self.params)
@@ -131,6 +143,10 @@ class NeatQProgram:
         self.hp = hyper_of(cfg)
         self.total = cfg["neatq"]["generations"]
         self.greedy_starts = cfg["neatq"]["greedy_episodes"]
+        self.robust_episodes = cfg["neatq"]["greedy_perturbed"]
+        self.robust_rate = cfg["neatq"]["greedy_perturbed_rate"]
+        self.score = cfg["neatq"]["score"]
+        self.score_episodes = cfg["neatq"]["score_episodes"]
         key = jax.random.key(cfg["seed"])
         self.k_init, self.k_run = jax.random.split(key)
         self.mesh = NQ.group_mesh(self.engine.groups)
@@ -138,7 +154,7 @@ class NeatQProgram:
             progress.message(f"neatq: {self.engine.groups} selection groups over "
                              f"{self.mesh.size} devices")
         self.frozen = NQ.Frozen(self.task, self.spec, neat, setup.scaling)
-        self._compiled = None
+        self._compiled: Any = None
 
     # -- state -----------------------------------------------------------------
 
@@ -151,9 +167,8 @@ class NeatQProgram:
         ``obs_stats``: the running observation statistics.
         """
         neat_state = on_default_device(G.init(self.k_init, self.neat))
-        # Lowered from shapes alone: the program's own placement is the mesh's.
-        self._lowered = _run_groups.lower(*_abstract(self._group_args(
-            neat_state.population, self._gen_key(1), self._obs0())))
+        self._args0 = _abstract(self._group_args(
+            neat_state.population, self._gen_key(1), self._obs0()))
         genome = jax.tree.map(lambda x: np.zeros(x.shape[1:], x.dtype),
                               neat_state.population)
         trace = np.zeros((self.spec.max_steps, len(self.spec.trace_fields)), np.float32)
@@ -206,7 +221,7 @@ class NeatQProgram:
     def _play(self, pop: G.Population, gen: int, stats: Any) -> NQ.GenerationResult:
         """The generation's episodes: compiled on first use, run on the mesh."""
         if self._compiled is None:
-            self._compiled = self._lowered.compile()
+            self._compiled = compiled_groups(self._args0)
         out = call_placed(self._compiled, pop, self._gen_key(gen), self.hp,
                           self.params, stats)
         return jax.block_until_ready(_merge_groups(out, self.engine.fitness))
@@ -220,8 +235,14 @@ class NeatQProgram:
         res = self._play(pop, gen, stats)
         play_s = time.perf_counter() - t0
         test = None
-        if self.engine.success == "greedy":
+        if self.engine.success == "greedy" or self.score != "learning":
             test = self._greedy_test(pop, res, gen, stats)
+        if self.score != "learning":  # the frozen networks' return is the score
+            returns = test["returns"] if self.score == "greedy" else \
+                self._robust_returns(pop, res, gen, stats, test)
+            score = jnp.asarray(returns.mean(-1), jnp.float32)
+            res = res._replace(score=score, fitness=NQ.shape_fitness(
+                score, res.episodes, self.engine.fitness))
         solution = self._solution(pop, res, test, gen, stats)
         state = dict(state, totals=_add_totals(state["totals"], res, test),
                      best=self._best(state["best"], pop, res, gen))
@@ -239,24 +260,61 @@ class NeatQProgram:
     def _greedy_test(self, pop: G.Population, res: NQ.GenerationResult, gen: int,
                      stats: Any) -> dict[str, Any]:
         """Every individual's learned network, frozen, from ``greedy_starts``
-        starts; which pass them all."""
+        standard starts; those that pass all, also from ``greedy_perturbed``
+        perturbed starts (a success rate of ``greedy_perturbed_rate`` needed)."""
         t0 = time.perf_counter()
-        n, p = self.greedy_starts, self.neat.pop_size
-        keys = candidate_keys(jax.random.fold_in(self._gen_key(gen), 0x6EED), n)
+        key = jax.random.fold_in(self._gen_key(gen), 0x6EED)
+        out = self._frozen_test(pop.node_kind, _iters(pop), res.weights,
+                                candidate_keys(key, self.greedy_starts),
+                                self.setup.standard, stats)
+        passed = out["success"].all(-1)
+        test = {"passed": passed, "keys": candidate_keys(key, self.greedy_starts),
+                "returns": out["returns"], "env_steps": out["env_steps"],
+                "episodes": out["episodes"]}
+        if self.robust_episodes and passed.any():
+            idx = np.flatnonzero(passed)
+            robust = self._frozen_test(
+                pop.node_kind[idx], _iters(pop)[idx], res.weights[idx],
+                candidate_keys(jax.random.fold_in(key, 1), self.robust_episodes),
+                self.setup.perturbed, stats)
+            rate = robust["success"].mean(-1)
+            test["passed"] = passed.copy()
+            test["passed"][idx] = rate >= self.robust_rate
+            test["robust_rate"] = float(rate.max())
+            test["env_steps"] += robust["env_steps"]
+            test["episodes"] += robust["episodes"]
+        test["seconds"] = time.perf_counter() - t0
+        return test
+
+    def _robust_returns(self, pop, res, gen, stats, test) -> np.ndarray:
+        """Frozen greedy returns ``[P, k]`` from ``score_episodes`` perturbed starts
+        (their cost is added to the test's)."""
+        key = jax.random.fold_in(self._gen_key(gen), 0x5C0E)
+        out = self._frozen_test(pop.node_kind, _iters(pop), res.weights,
+                                candidate_keys(key, self.score_episodes),
+                                self.setup.perturbed, stats)
+        test["env_steps"] += out["env_steps"]
+        test["episodes"] += out["episodes"]
+        return out["returns"]
+
+    def _frozen_test(self, kinds, iters, weights, keys, params, stats
+                     ) -> dict[str, Any]:
+        """Greedy episodes of ``weights [K, N, N]``, each from every start of
+        ``keys [n]``: successes and returns ``[K, n]``."""
+        n, k = keys.shape[0], weights.shape[0]
 
         def rep(x):
             return jnp.repeat(x, n, axis=0)
 
-        out = jax.device_get(_frozen(
-            rep(res.weights), rep(pop.node_kind), rep(_iters(pop)), jnp.tile(keys, p),
-            self.frozen, self.params, self.hp, stats))
-        return {"passed": out.success.reshape(p, n).all(-1), "keys": keys,
-                "returns": out.ret.reshape(p, n), "env_steps": int(out.length.sum()),
-                "episodes": n * p, "seconds": time.perf_counter() - t0}
+        out = jax.device_get(_frozen(rep(weights), rep(kinds), rep(iters),
+                                     jnp.tile(keys, k), self.frozen, params,
+                                     self.hp, stats))
+        return {"success": out.success.reshape(k, n), "returns": out.ret.reshape(k, n),
+                "env_steps": int(out.length.sum()), "episodes": n * k}
 
     def _solution(self, pop, res, test, gen, stats) -> dict[str, Any] | None:
         """The solution record of generation ``gen``, or None if unsolved."""
-        if test is None:
+        if self.engine.success == "online":
             sol = res.solution
             if not bool(sol.found):
                 return None
@@ -271,7 +329,7 @@ class NeatQProgram:
             w = res.weights[ind]
             genome = G.take(pop, ind)
             rows, rewards, live, _ = jax.device_get(_rollouts(
-                w, genome, self.frozen, self.params, self.hp, test["keys"][:1],
+                w, genome, self.frozen, self.setup.standard, self.hp, test["keys"][:1],
                 jnp.zeros((1,), jnp.float32), stats))
             length = int(live[0].sum())
             trace, ret = rows[0], float(rewards[0].sum())
@@ -313,15 +371,17 @@ class NeatQProgram:
             "species_sizes": sizes,
             "env_steps_per_s": env_steps / max(seconds, 1e-9),
         }
+        record["solved"] = bool(res.solution.found)  # the online test; see below
         if test is not None:
-            record.update(solved=bool(test["passed"].any()),
-                          greedy_passed=int(test["passed"].sum()),
+            record.update(greedy_passed=int(test["passed"].sum()),
                           greedy_best_return=float(test["returns"].min(-1).max()),
                           greedy_episodes=test["episodes"],
                           greedy_env_steps=test["env_steps"],
                           greedy_test_s=test["seconds"])
-        else:
-            record["solved"] = bool(res.solution.found)
+            if "robust_rate" in test:
+                record["greedy_robust_rate"] = test["robust_rate"]
+        if self.engine.success == "greedy":
+            record["solved"] = bool(test["passed"].any())
         return record
 
     # -- the end -----------------------------------------------------------------
@@ -332,6 +392,32 @@ class NeatQProgram:
         return artefacts.finish_neatq(self, state, steps, timing)
 
 
+_GROUP_PROGRAMS: dict[Any, Any] = {}
+_STATIC = (3, 5, 6, 7, 8, 10)  # run_groups' static arguments
+
+
+def compiled_groups(args: tuple) -> Any:
+    """The compiled generation for ``args`` (abstract: shapes and statics).
+
+    Compiled ahead of time, because the trainer places its inputs on the mesh the
+    program was compiled for; kept per process by its static arguments and
+    shapes, so a run whose only changes are traced constants (ε, γ, N, α0, z)
+    reuses it.
+    """
+    key = tuple(a if i in _STATIC else jax.tree.structure(a) for i, a in
+                enumerate(args)) + tuple(
+        (x.shape, x.dtype) for i, a in enumerate(args) if i not in _STATIC
+        for x in jax.tree.leaves(a))
+    if key not in _GROUP_PROGRAMS:
+        _GROUP_PROGRAMS[key] = _run_groups.lower(*args).compile()
+    return _GROUP_PROGRAMS[key]
+
+
+def _as_arrays(tree: Any) -> Any:
+    """A pytree's leaves as JAX arrays (Python numbers included)."""
+    return jax.tree.map(jnp.asarray, tree)
+
+
 def _abstract(args: tuple) -> tuple:
     """``args`` with every array replaced by its shape and dtype."""
     def leaf(x):
@@ -339,7 +425,7 @@ def _abstract(args: tuple) -> tuple:
             return jax.ShapeDtypeStruct(x.shape, x.dtype)
         return x
 
-    return tuple(jax.tree.map(leaf, a) if i not in (3, 5, 6, 7, 8, 10) else a
+    return tuple(jax.tree.map(leaf, a) if i not in _STATIC else a
                  for i, a in enumerate(args))
 
 

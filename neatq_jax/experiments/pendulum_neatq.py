@@ -63,7 +63,7 @@ def make_setup(cfg: C.Config) -> TaskSetup:
     params = task.make_params(physics, variant="neatq")
     perturbed = task.make_params(physics, variant="neatq", start_noise=PERTURBATION)
     return TaskSetup(task.PendulumTask(params), params, ObsScaling(), scoring(params),
-                     perturbed, THESIS)
+                     params, perturbed, THESIS)
 
 
 EXPERIMENT = NeatQExperiment("pendulum_neatq", SCHEMA, make_setup)

@@ -38,11 +38,19 @@ def checkpoint_section() -> dict[str, C.Field]:
     }
 
 
-def neat_section(defaults: NeatParams) -> dict[str, C.Field]:
+# Padded sizes a task's own config may leave to the task: 0 means this much room
+# beyond the initial fully connected network.
+AUTO_SIZES = {"n_max": 12, "c_max": 48}
+
+
+def neat_section(defaults: NeatParams, auto_sizes: bool = False
+                 ) -> dict[str, C.Field]:
     """A ``[neat]`` config section with one field per `NeatParams` field.
 
     ``n_inputs``/``n_outputs`` default to 0, "as the task says"; a config that
-    sets them must match the task's observation and action counts.
+    sets them must match the task's observation and action counts. With
+    ``auto_sizes``, ``n_max``/``c_max`` default to 0: the initial network's
+    nodes and genes plus :data:`AUTO_SIZES`.
     """
     docs = field_docs()
     fields: dict[str, C.Field] = {}
@@ -50,6 +58,9 @@ def neat_section(defaults: NeatParams) -> dict[str, C.Field]:
         value = getattr(defaults, name)
         if name in FIXED_SIZES:
             fields[name] = C.integer(0, f"{doc}; 0: as the task says", lo=0)
+        elif auto_sizes and name in AUTO_SIZES:
+            fields[name] = C.integer(0, f"{doc}; 0: the initial network's + "
+                                     f"{AUTO_SIZES[name]}", lo=0)
         elif isinstance(value, int):
             fields[name] = C.integer(value, doc, lo=INT_MINIMUM.get(name, 0))
         elif name.startswith("p_"):
@@ -69,6 +80,10 @@ def neat_params(section: dict[str, Any], n_inputs: int, n_outputs: int) -> NeatP
             raise C.ConfigError(f"neat.{name}: the task's {what} {actual}, the "
                                 f"config says {stated}")
     rest = {k: v for k, v in section.items() if k not in FIXED_SIZES}
+    if rest.get("n_max") == 0:
+        rest["n_max"] = n_inputs + 1 + n_outputs + AUTO_SIZES["n_max"]
+    if rest.get("c_max") == 0:
+        rest["c_max"] = (n_inputs + 1) * n_outputs + AUTO_SIZES["c_max"]
     try:
         return NeatParams(n_inputs=n_inputs, n_outputs=n_outputs, **rest)
     except ValueError as err:
@@ -77,7 +92,8 @@ def neat_params(section: dict[str, Any], n_inputs: int, n_outputs: int) -> NeatP
 
 def neatq_section(episodes_per_individual: int, lanes: int, *,
                   success: str = "online", fitness: str = "clip",
-                  generations: int = 50) -> dict[str, C.Field]:
+                  generations: int = 50, target_return: float | None = None,
+                  score: str = "learning") -> dict[str, C.Field]:
     """The ``[neatq]`` section: TD learning, episode selection, success, run length."""
     e, h = ENGINE, HYPER
     return {
@@ -110,11 +126,24 @@ def neatq_section(episodes_per_individual: int, lanes: int, *,
             "the task's test (the thesis); greedy: a frozen network does (ε = 0)"),
         "greedy_episodes": C.integer(
             1, "greedy test: starts a frozen network must all succeed from", lo=1),
+        "greedy_perturbed": C.integer(
+            0, "greedy test: also this many perturbed starts, for networks that "
+            "pass the standard ones (0: none)", lo=0),
+        "greedy_perturbed_rate": C.probability(
+            0.5, "greedy test: the success rate needed over the perturbed starts"),
+        "score": C.choice(
+            score, ("learning", "greedy", "robust"), "what NEAT's fitness measures: "
+            "the learning episodes' mean return (NEAT+Q); or the learned network's "
+            "frozen greedy return from the standard starts (greedy) or from "
+            "score_episodes perturbed starts (robust)"),
+        "score_episodes": C.integer(
+            5, "score = robust: perturbed starts per network", lo=1),
         "fitness": C.choice(
             fitness, NQ.FITNESS_SHAPES, "mean return → fitness ≥ 0: clip negatives "
             "(listing), shift by the minimum, or rank"),
-        "target_return": C.optional_real(
-            "success of tasks without info['success']: an episode's return ≥ this"),
+        "target_return": C.Field(
+            target_return, float, "success of tasks without info['success']: an "
+            "episode's return ≥ this"),
     }
 
 

@@ -97,7 +97,8 @@ def make_setup(cfg: C.Config) -> TaskSetup:
     """The walker task of a resolved config."""
     params = env_params(cfg)
     return TaskSetup(task.WalkerTask(params), params, ObsScaling(), scoring(params),
-                     env_params(cfg, PERTURBATION), THESIS)
+                     env_params(cfg, (0.0, 0.0)), env_params(cfg, PERTURBATION),
+                     THESIS)
 
 
 EXPERIMENT = NeatQExperiment("walker_neatq", SCHEMA, make_setup)

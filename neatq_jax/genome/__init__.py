@@ -14,6 +14,7 @@ from neatq_jax.genome.evolve import (
     tell,
 )
 from neatq_jax.genome.innovation import InnovationRecord
+from neatq_jax.genome.io import GenomeError, genome_from_json, genome_to_json
 from neatq_jax.genome.layout import (
     INNOV_UNUSED,
     KIND_BIAS,
@@ -53,6 +54,7 @@ __all__ = [
     "EvolveResult",
     "GeneSet",
     "Genome",
+    "GenomeError",
     "InnovationRecord",
     "NeatParams",
     "NeatState",
@@ -63,6 +65,8 @@ __all__ = [
     "distance",
     "evolve",
     "forward",
+    "genome_from_json",
+    "genome_to_json",
     "init",
     "init_population",
     "make_genome",

@@ -70,16 +70,20 @@ def scale(obs: jax.Array, scaling: ObsScaling, stats: ObsStats) -> jax.Array:
     """Network inputs ``[..., n_obs]`` from raw observations ``[..., n_obs]``."""
     if scaling.mode == "none":
         return obs
+    def per_entry(x):  # [n_obs] → obs's shape (rank promotion made explicit)
+        return jnp.broadcast_to(jnp.asarray(x, obs.dtype), obs.shape)
+
     if scaling.mode == "running":
         var = jnp.where(stats.count > 1, stats.m2 / jnp.maximum(stats.count, 1.0), 1.0)
-        z = (obs - stats.mean) / jnp.sqrt(var + 1e-8)
+        z = (obs - per_entry(stats.mean)) / per_entry(jnp.sqrt(var + 1e-8))
         return jnp.clip(z, -scaling.clip, scaling.clip) / scaling.clip
     low = np.asarray(scaling.low, np.float32)
     high = np.asarray(scaling.high, np.float32)
     finite = np.isfinite(low) & np.isfinite(high) & (high > low)
-    lo, hi = np.where(finite, low, -1.0), np.where(finite, high, 1.0)
+    lo = per_entry(np.where(finite, low, -1.0))
+    hi = per_entry(np.where(finite, high, 1.0))
     mapped = (jnp.clip(obs, lo, hi) - lo) / (hi - lo) * 2.0 - 1.0
-    return jnp.where(finite, mapped, obs)
+    return jnp.where(per_entry(finite), mapped, obs)
 
 
 def accumulate(sums: ObsSums, obs: jax.Array, live: jax.Array) -> ObsSums:

@@ -98,12 +98,14 @@ class Task:
         )
         reset_obs, reset_state = self.reset_env(key_reset, params)
         done = terminated | truncated
-        # astype: a reset follows the params' dtype, a running state the caller's.
+        # A reset follows the params' dtype (or is a Python number), a running
+        # state the caller's: the running state's dtype wins.
         new_state = jax.tree.map(
-            lambda r, s: jnp.where(done, r.astype(s.dtype), s), reset_state, new_state
+            lambda r, s: jnp.where(done, jnp.asarray(r, jnp.asarray(s).dtype), s),
+            reset_state, new_state,
         )
         info = {**info, "final_observation": obs}
-        obs = jnp.where(done, reset_obs.astype(obs.dtype), obs)
+        obs = jnp.where(done, flat_obs(reset_obs).astype(obs.dtype), obs)
         return obs, new_state, reward, terminated, truncated, info
 
 

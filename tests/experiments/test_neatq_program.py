@@ -1,0 +1,158 @@
+"""The NEAT+Q training program (neatq_jax.experiments.neatq_program): generations
+without recompiling, Darwinian inheritance, and the greedy success test."""
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from _tasks import biased_population
+
+from neatq_jax import cli, experiments
+from neatq_jax import genome as G
+from neatq_jax import neatq as NQ
+from neatq_jax.experiments import artefacts
+from neatq_jax.rundir import RunDir
+
+ROOT = Path(__file__).resolve().parents[2]
+SMOKE = ROOT / "configs" / "smoke_pendulum_neatq.toml"
+
+
+class CompileCounter:
+    """Counts XLA backend compiles while active."""
+
+    def __init__(self):
+        self.count, self.on = 0, False
+        jax.monitoring.register_event_duration_secs_listener(self._event)
+
+    def _event(self, name, seconds, **_):
+        if self.on and name == "/jax/core/compile/backend_compile_duration":
+            self.count += 1
+
+    def __enter__(self):
+        self.count, self.on = 0, True
+        return self
+
+    def __exit__(self, *exc):
+        self.on = False
+
+
+COUNTER = CompileCounter()
+
+
+def _program(tmp_path, name, sets):
+    cfg, exp = experiments.load(SMOKE, sets)
+    return exp.program(cfg, RunDir.create(tmp_path / name))
+
+
+def test_generations_and_traced_constants_never_recompile(tmp_path):
+    first = _program(tmp_path, "a", ["neatq.episodes_per_individual=2"])
+    state = first.initial_state()
+    state, _ = first.run_step(state, 1)  # compiles everything once
+    with COUNTER as gens:
+        for gen in (2, 3):
+            state, record = first.run_step(state, gen)
+    assert gens.count == 0, gens.count
+    assert record["generation"] == 3 and int(state["neat"].generation) == 3
+    # Another run that only changes traced constants reuses every program.
+    other = _program(tmp_path, "b", [
+        "neatq.episodes_per_individual=2", "neatq.epsilon=0.2", "neatq.gamma=0.5",
+        "neatq.learning_rate=0.01", "neatq.alpha0=0.5", "neatq.ie_z=2.0"])
+    assert other.hp != first.hp and other.engine == first.engine
+    with COUNTER as again:
+        state = other.initial_state()
+        for gen in (1, 2, 3):
+            state, _ = other.run_step(state, gen)
+    assert again.count == 0, again.count
+
+
+def test_darwinian_run_reproduces_from_the_weights_before_learning(tmp_path):
+    # With crossover and every mutation off, children are exact copies of
+    # parents: a Darwinian generation's children carry initial weights only,
+    # a Lamarckian one's the learned ones.
+    off = ["neat.p_crossover=0", "neat.p_mutate_weight=0", "neat.p_add_node=0",
+           "neat.p_add_conn=0", "neat.p_reenable=0", "neatq.episodes_per_individual=2",
+           "neatq.selection=uniform"]
+    rows = {}
+    for lamarckian in (False, True):
+        prog = _program(tmp_path, f"lam{lamarckian}",
+                        [*off, f"neatq.lamarckian={str(lamarckian).lower()}"])
+        state = prog.initial_state()
+        before = np.asarray(state["neat"].population.conn_weight)
+        res = prog._play(state["neat"].population, 1, state["obs_stats"])
+        learned = np.asarray(NQ.apply_learned_weights(state["neat"].population,
+                                                      res.weights).conn_weight)
+        assert not np.allclose(learned, before)  # learning moved the weights
+        state, _ = prog.run_step(state, 1)
+        after = np.asarray(state["neat"].population.conn_weight)
+        source = learned if lamarckian else before
+        rows[lamarckian] = all(any(np.array_equal(c, p) for p in source) for c in after)
+        other = before if lamarckian else learned
+        assert not any(np.array_equal(after[0], p) for p in other)
+    assert rows == {False: True, True: True}
+
+
+def test_greedy_test_never_accepts_a_network_that_fails_frozen(tmp_path):
+    # Every network's greedy action is 0, so the pendulum never swings up frozen.
+    # The online test would accept an exploring episode; the greedy one must not.
+    prog = _program(tmp_path, "greedy", ["neatq.success=greedy",
+                                         "neatq.episodes_per_individual=2",
+                                         "neatq.selection=uniform"])
+    state = prog.initial_state()
+    pop = biased_population(prog.neat, [3.0, -3.0, -3.0])
+    state["neat"] = state["neat"]._replace(population=pop)
+    state, record = prog.run_step(state, 1)
+    assert not record["solved"] and record["greedy_passed"] == 0
+    assert record["greedy_episodes"] == prog.neat.pop_size
+    assert not prog.done(state)
+
+
+# The NEAT sizes of the smoke pendulum config: NEAT's programs are shared.
+SMALL_NEAT = ["--set", "neat.pop_size=40", "--set", "neat.n_max=12", "--set",
+              "neat.c_max=40"]
+
+
+def test_greedy_solution_replays_to_success_with_evaluate(tmp_path, capsys):
+    # Coin (tests/_tasks.py, loaded as a user task): a network succeeds frozen
+    # if its greedy action is 1, so generation 1 solves.
+    cfg = tmp_path / "coin.toml"
+    cfg.write_text('task = "_tasks:Coin"\n[neatq]\ngenerations = 3\n'
+                   'episodes_per_individual = 2\nselection = "uniform"\n')
+    out = tmp_path / "run"
+    assert cli.main(["train", str(cfg), "--out", str(out), "--quiet",
+                     *SMALL_NEAT]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["solved"] and summary["success_test"] == "greedy"
+    assert summary["generation_solved"] == 1 and summary["greedy"]["success"]
+    capsys.readouterr()
+    assert cli.main(["evaluate", str(out), "--perturb", "20"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["network"] == "solution" and result["greedy"]["success"]
+    assert result["perturbed"] == {**result["perturbed"], "episodes": 20,
+                                   "success_rate": 1.0}
+    # solution.json is the frozen controller: its greedy action is 1.
+    neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=40, n_max=12, c_max=40)
+    genome = G.genome_from_json(artefacts.read_network(RunDir(out)), neat)
+    q = G.forward(genome, jnp.asarray([0.5, 0.0], jnp.float32), neat)
+    assert int(jnp.argmax(q)) == 1
+
+
+def test_the_example_user_task_trains_resumes_and_evaluates(tmp_path, capsys,
+                                                             monkeypatch):
+    monkeypatch.chdir(ROOT)  # examples/ is imported from the current directory
+    out = tmp_path / "dock"
+    args = ["train", "examples/docking.toml", "--out", str(out), "--quiet",
+            *SMALL_NEAT, "--set", "neatq.generations=2"]
+    assert cli.main(args) == 0
+    assert cli.main(["train", "--resume", str(out), "--force", "--quiet",
+                     "--set", "neatq.generations=3"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    assert summary["generations_run"] == len(lines) == 3 or summary["solved"]
+    assert summary["task"] == "examples.docking:docking"
+    capsys.readouterr()
+    assert cli.main(["evaluate", str(out)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["task"] == "examples.docking:docking"
+    assert set(result) >= {"greedy", "exploring", "perturbed"}

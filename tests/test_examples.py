@@ -1,0 +1,31 @@
+"""The runnable examples in examples/ run (the user-task example is trained in
+tests/experiments/test_neatq_program.py)."""
+
+import importlib.util
+from pathlib import Path
+
+import jax
+
+from neatq_jax import genome as G
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _module(name: str):
+    spec = importlib.util.spec_from_file_location(f"example_{name}",
+                                                  ROOT / "examples" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_ask_tell_example_evolves_on_its_own_fitness(capsys):
+    example = _module("ask_tell")
+    # The XOR smoke config's sizes: NEAT's programs are shared with its tests.
+    example.PARAMS = G.NeatParams(n_inputs=2, n_outputs=1, pop_size=40, n_max=8,
+                                  c_max=16, s_max=8)
+    first = float(example.fitness(G.ask(G.init(jax.random.key(0),
+                                                example.PARAMS))).max())
+    best = example.main(generations=3)
+    assert 0.0 < first <= best <= 64.0
+    assert "generation 3: best" in capsys.readouterr().out

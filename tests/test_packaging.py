@@ -1,0 +1,39 @@
+"""Packaging: every subpackage ships, and configs are found by name anywhere."""
+
+import tomllib
+from pathlib import Path
+
+from neatq_jax import cli, experiments
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_every_subpackage_is_listed_in_pyproject():
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"][
+        "setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts)
+             for p in (ROOT / "neatq_jax").rglob("__init__.py")}
+    assert found | {"neatq_jax.configs"} == listed
+
+
+def test_packaged_configs_are_the_configs_folder_and_resolve_from_anywhere(
+        tmp_path, monkeypatch):
+    packaged = experiments.packaged_configs()
+    assert set(packaged) == {p.stem for p in (ROOT / "configs").glob("*.toml")}
+    monkeypatch.chdir(tmp_path)  # no configs/ here
+    cfg, exp = experiments.load("walker_neatq")
+    assert cfg["task"] == "walker_neatq" and exp.name == "walker_neatq"
+
+
+def test_config_command_prints_every_field_with_its_doc(capsys):
+    assert cli.main(["config", "walker_neatq"]) == 0
+    text = capsys.readouterr().out
+    _, exp = experiments.load("walker_neatq")
+    for section, fields in exp.schema.items():
+        for key, field in fields.items():
+            assert f"# {field.doc}" in text, (section, key)
+    assert "[neatq]" in text and 'task = "walker_neatq"' in text
+    assert cli.main(["config", "--list"]) == 0
+    assert "walker_neatq" in capsys.readouterr().out
+    assert cli.main(["config", "walker_neatqq"]) == 2
+    assert "did you mean 'walker_neatq'" in capsys.readouterr().err
