@@ -1,4 +1,5 @@
-"""The ``neatq`` command line: ``neatq train``, ``evaluate``, ``tasks``, ``bench``.
+"""The ``neatq`` command line: ``neatq train``, ``evaluate``, ``report``, ``tasks``,
+``bench``.
 
 User mistakes (bad configs, overrides, run directories, missing checkpoints)
 print one line ``neatq: error: ...`` and exit 2. During training, SIGINT/SIGTERM
@@ -72,6 +73,8 @@ def _parser() -> argparse.ArgumentParser:
         "accept a config that differs from the saved one",
     )
     train.add_argument("--quiet", action="store_true", help="no progress output")
+    train.add_argument("--no-report", action="store_true",
+                       help="do not draw the report (RUN_DIR/report/) at the end")
 
     evaluate = sub.add_parser(
         "evaluate",
@@ -88,6 +91,8 @@ def _parser() -> argparse.ArgumentParser:
         "±0.05 rad, rates ±0.1 rad/s; pendulum: ±0.1 rad, ±0.1 rad/s); default 100")
     evaluate.add_argument("--out", metavar="FILE",
                           help="also write the JSON to FILE (nothing else is written)")
+
+    _report_parser(sub)
 
     config = sub.add_parser(
         "config",
@@ -116,6 +121,46 @@ def _parser() -> argparse.ArgumentParser:
     )
     return parser
 
+
+# -- neatq report (issue 14) ---------------------------------------------------
+
+
+def _report_parser(sub: argparse._SubParsersAction) -> None:
+    report = sub.add_parser(
+        "report",
+        help="draw a run's figures and tables (report.md, index.html)",
+        description="Draw everything a run directory holds (the thesis' figures "
+        "for its task, the per-generation curves, the network) into RUN_DIR/report/ "
+        "with a report.md and an index.html. Several runs of one task give an "
+        "aggregate (mean ± sd and min-max over the runs beside the thesis, "
+        "overlaid curves, each run's own report under runs/), by default in "
+        "report/ of their common parent directory. Needs matplotlib.",
+    )
+    report.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+                        help="run directories written by `neatq train`")
+    report.add_argument("--out", metavar="DIR",
+                        help="report directory (default: RUN_DIR/report, or "
+                        "report/ in the runs' common parent); an existing one "
+                        "is replaced only if it holds an earlier report")
+
+
+def _report(args: argparse.Namespace) -> int:
+    from neatq_jax.report import build_report
+
+    out = build_report(args.run_dirs, args.out)
+    print(f"neatq: wrote {out / 'index.html'}")
+    return 0
+
+
+def _hooks(run: RunDir, progress: Progress, report: bool) -> list[training.Hook]:
+    """Metrics and progress, and the report at the end unless ``--no-report``."""
+    from neatq_jax.report.hook import ReportHook  # no matplotlib until it runs
+
+    hooks = [training.MetricsHook(run), training.ProgressHook(progress)]
+    return [*hooks, ReportHook(progress)] if report else hooks
+
+
+# ------------------------------------------------------------------------------
 
 BENCH_SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "vs_thesis.py"
 
@@ -154,7 +199,8 @@ def _train(args: argparse.Namespace) -> int:
         f"neatq: task {cfg['task']}, seed {cfg['seed']}, run dir {run.path}"
     )
     program = exp.program(cfg, run, progress)
-    summary = training.train(program, cfg, run, progress)
+    summary = training.train(program, cfg, run, progress,
+                             hooks=_hooks(run, progress, not args.no_report))
     return _finish(summary, run, progress)
 
 
@@ -186,7 +232,8 @@ def _resume(args: argparse.Namespace) -> int:
     )
     program = exp.program(cfg, run, progress)
     summary = training.train(program, cfg, run, progress, resume=True,
-                             force=args.force)
+                             force=args.force,
+                             hooks=_hooks(run, progress, not args.no_report))
     return _finish(summary, run, progress)
 
 
@@ -244,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
             return _bench(extra)
         if args.command == "config":
             return _config(args)
+        if args.command == "report":
+            return _report(args)
         for name in [*sorted(experiments.BUILTIN), *experiments.TASK_FORMS]:
             print(name)
         return 0

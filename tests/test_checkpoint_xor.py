@@ -90,7 +90,8 @@ def _session(
     args: list[str], run: Path, log: Path, stop: Stop | None, env: dict[str, str]
 ) -> Session:
     """Run ``neatq train ARGS --quiet`` on ``run``, stopped as ``stop`` says."""
-    cmd = [sys.executable, "-m", "neatq_jax.cli", "train", *args, "--quiet"]
+    cmd = [sys.executable, "-m", "neatq_jax.cli", "train", *args, "--quiet",
+           "--no-report"]  # checkpoints are tested here, not the report
     with open(log, "w") as f:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=f, env=env)
     try:

@@ -244,7 +244,7 @@ def test_console_runs_keep_a_compilation_cache(tmp_path):
     for i, (extra, cache) in enumerate(cases):
         out = tmp_path / f"run{i}"
         cmd = [sys.executable, "-m", "neatq_jax.cli", "train", str(SMOKE), "--out",
-               str(out), "--quiet", "--set", "qlearning.episodes=300",
+               str(out), "--quiet", "--no-report", "--set", "qlearning.episodes=300",
                "--set", "qlearning.chunk_episodes=300"]
         done = subprocess.run(cmd, env={**base, **extra}, capture_output=True,
                               text=True, timeout=300)

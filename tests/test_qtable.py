@@ -247,7 +247,7 @@ def test_learners_split_over_two_devices_equal_one_device(tmp_path):
         env["NEATQ_HOST_DEVICES"] = str(n)
         out = tmp_path / f"dev{n}"
         cmd = [sys.executable, "-m", "neatq_jax.cli", "train", str(smoke), "--out",
-               str(out)]
+               str(out), "--no-report"]
         done = subprocess.run(cmd, env=env, capture_output=True, text=True,
                               timeout=300)
         assert done.returncode == 0, done.stderr
