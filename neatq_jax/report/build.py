@@ -157,14 +157,14 @@ def network_section(run: Run, out: Path) -> Section:
     name, fig_no = NETWORK_FIGURES.get(run.kind, ("network.png", ""))
     net = network.parse_network(run.network, str(run.path / "solution.json"))
     title = network.network_title(run.network, net)
-    cap = run.cfg.get("neat", {}).get("weight_cap")
-    fig = network.draw_network(net, f"{fig_no + ': ' if fig_no else ''}{title}", cap)
+    fig = network.draw_network(net, f"{fig_no + ': ' if fig_no else ''}{title}")
     style.save(fig, out, name)
-    (out / "solution.dot").write_text(network.to_dot(net, title, cap))
+    (out / "solution.dot").write_text(network.to_dot(net, title))
     caption = (f"The saved network{f' (thesis {fig_no})' if fig_no else ''}: node "
                "[id] and name; edge colour and width by weight (blue negative, red "
-               "positive); arcs are recurrent links, circles self-loops, dashed "
-               "grey lines disabled genes. solution.dot holds it for graphviz.")
+               "positive, darkest at the network's largest |weight|); arcs are "
+               "recurrent links, circles self-loops, dashed grey lines disabled "
+               "genes. solution.dot holds it for graphviz.")
     return Section("Network", figures=[Figure(name, caption)])
 
 
@@ -192,6 +192,9 @@ def evolution_section(runs: list[Run], out: Path) -> Section:
 
 
 Columns = list[tuple[str, tuple[str, ...], str | None]]
+# The greedy episode's metrics in an aggregate (the rest are in each run's report).
+GREEDY_COLUMNS = ("success", "steps", "distance_m", "duration_s",
+                  "longest_upright_s", "zero_torque_fraction", "return")
 
 
 def aggregate_columns(kind: str) -> list[tuple[str, Columns]]:
@@ -210,10 +213,11 @@ def aggregate_columns(kind: str) -> list[tuple[str, Columns]]:
     run = [x for x in tables.NEATQ_RUN if x.path[0] not in ("success_test",
                                                             "compile_time_s")]
     episode = tables.EPISODE_METRICS[kind]
+    greedy = [x for x in episode if x.path[0] in GREEDY_COLUMNS]
     return [("Runs", cols(run)),
             ("Solving episodes", cols(episode, ("solving_episode",))),
             ("The saved network, frozen: greedy episode and success rates",
-             cols(episode, ("greedy",), "greedy: ", thesis=False)
+             cols(greedy, ("greedy",), "greedy: ", thesis=False)
              + cols([x for x in tables.FROZEN if "success_rate" in x.path]))]
 
 

@@ -108,18 +108,17 @@ def complexity_figure(runs: list[Run], out: Path) -> Figure:
     fig, axes = style.figure((9.0, 4.4), 1, 2, layout="constrained")
     for ax, what in zip(axes, ("hidden_nodes", "enabled_connections"), strict=True):
         for i, run in enumerate(runs):
-            c, g = _colour(i, len(runs)), generations(run)
-            tag = f"{run.label}: " if len(runs) > 1 else ""
+            c, g, one = _colour(i, len(runs)), generations(run), len(runs) == 1
             dot = "." if g.size < 30 else None  # a lone generation still shows
             ax.plot(g, series(run, f"mean_{what}"), color=c or style.MEAN,
-                    marker=dot, label=f"{tag}population mean")
-            if _has([run], f"best_{what}"):
-                ax.plot(g, series(run, f"best_{what}"), color=c or style.BEST,
-                        ls="--", lw=1, marker=dot, label=f"{tag}best-fitness network")
+                    marker=dot, label="population mean" if one else run.label)
+            if one and _has([run], f"best_{what}"):  # overlaid: the means only
+                ax.plot(g, series(run, f"best_{what}"), color=style.BEST, ls="--",
+                        lw=1, marker=dot, label="best-fitness network")
             solved = run.summary.get("generation_solved")
             if solved and isinstance(run.summary.get(what), int | float):
                 ax.plot([solved], [run.summary[what]], marker="*", ms=11,
-                        color=c or "k", ls="none", label=f"{tag}solution")
+                        color=c or "k", ls="none", label="solution" if one else None)
         ax.set_title(what.replace("_", " "))
         _finish(ax, runs, "count")
     return Figure(style.save(fig, out, "complexity.png"),
@@ -146,9 +145,10 @@ def progress_figure(runs: list[Run], out: Path, dt: float | None,
     for ax, (key, title, unit) in zip(axes[0], panels, strict=True):
         scale = dt if key == "longest_episode_steps" and dt else 1.0
         for i, run in enumerate(runs):
+            colour = _colour(i, len(runs)) or style.BEST
             ax.plot(generations(run), series(run, key) * scale, marker=".",
-                    color=_colour(i, len(runs)) or style.BEST,
-                    label=run.label if len(runs) > 1 else title)
+                    color=colour, label=run.label if len(runs) > 1 else title)
+            _solving_star(ax, run, key, scale, colour)
         if key == "longest_episode_steps" and goal_steps:
             ax.axhline(goal_steps * scale, color="0.4", ls="-.", lw=1,
                        label="success: the full episode")
@@ -158,8 +158,27 @@ def progress_figure(runs: list[Run], out: Path, dt: float | None,
         _finish(ax, runs, unit)
     return Figure(style.save(fig, out, "progress.png"),
                   "Progress toward the success test per generation: the longest "
-                  "episode of any individual, and (walker) the most heel strikes "
-                  "of an episode or (other tasks) the best episode return.")
+                  "finished episode of any individual, and (walker) the most heel "
+                  "strikes of an episode or (other tasks) the best episode return. "
+                  "The metrics count episodes that ended before the generation "
+                  "stopped, so the solving episode is drawn as a star.")
+
+
+# Where the solving episode (summary.json) sits on a progress panel.
+SOLVING_VALUE = {"longest_episode_steps": "env_steps", "progress": "steps",
+                 "best_episode_return": "return"}
+
+
+def _solving_star(ax: Any, run: Run, key: str, scale: float, colour: Any) -> None:
+    """The solving episode of a solved run, at its generation."""
+    episode = run.summary.get("solving_episode") or {}
+    value = episode.get(SOLVING_VALUE.get(key, ""))
+    generation = run.summary.get("generation_solved")
+    if generation and isinstance(value, int | float):
+        ax.plot([generation], [value * scale], marker="*", ms=12, color=colour,
+                mec="k", mew=0.5, ls="none",
+                label="solving episode" if ax.get_legend_handles_labels()[1].count(
+                    "solving episode") == 0 else None)
 
 
 def tabular_figure(runs: list[Run], out: Path) -> Figure:

@@ -25,7 +25,10 @@ from neatq_jax.report import style
 
 NODE_COLOURS = {KIND_INPUT: "#c7e9c0", KIND_BIAS: "#d9d9d9", KIND_OUTPUT: "#fdd0a2",
                 KIND_HIDDEN: "#ffffff"}
-CMAP = "bwr"
+# Blue negative, red positive (as the thesis), pale near zero but never white:
+# the sign of a small weight stays visible; the scale is the network's largest.
+WEIGHTS = mcolors.LinearSegmentedColormap.from_list(
+    "weights", [(0.0, "#08306b"), (0.5, "#9ecae1"), (0.5, "#fcbba1"), (1.0, "#67000d")])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,9 +112,9 @@ def layout(net: Net) -> dict[int, tuple[float, float]]:
     return pos
 
 
-def _weight_scale(net: Net, cap: float | None) -> float:
-    biggest = max((abs(g.weight) for g in net.genes), default=1.0)
-    return max(cap or 0.0, biggest, 1e-6)
+def _weight_scale(net: Net) -> float:
+    """The largest |weight| of an enabled gene (the colour scale's end)."""
+    return max([abs(g.weight) for g in net.genes if g.enabled] + [1e-6])
 
 
 def _edge(ax: Any, g: Gene, pos: dict, colour: Any, width: float) -> None:
@@ -130,18 +133,16 @@ def _edge(ax: Any, g: Gene, pos: dict, colour: Any, width: float) -> None:
     ax.add_patch(arrow)
 
 
-def draw_network(net: Net, title: str, cap: float | None = None) -> Any:
-    """A figure of the network (see the module docstring); ``cap``: the weight
-    cap the colours saturate at (the config's ``neat.weight_cap``)."""
+def draw_network(net: Net, title: str) -> Any:
+    """A figure of the network (see the module docstring)."""
     pos = layout(net)
     tallest = max(len(net.of_kind(KIND_INPUT, KIND_BIAS)),
                   len(net.of_kind(KIND_OUTPUT)), len(net.of_kind(KIND_HIDDEN)))
     height = max(4.0, 0.42 * tallest + 1.6)
     fig = style.blank((9.0, height))
     ax = fig.add_axes((0.0, 0.6 / height, 0.86, 1 - 1.0 / height))
-    scale = _weight_scale(net, cap)
-    norm = mcolors.Normalize(-scale, scale)
-    cmap = style.cmap(CMAP)
+    scale = _weight_scale(net)
+    norm, cmap = mcolors.Normalize(-scale, scale), WEIGHTS
     for g in sorted(net.genes, key=lambda g: (g.enabled, abs(g.weight))):
         colour = cmap(norm(g.weight)) if g.enabled else "0.6"
         width = 0.6 + 2.4 * abs(g.weight) / scale if g.enabled else 0.6
@@ -175,10 +176,10 @@ def draw_network(net: Net, title: str, cap: float | None = None) -> Any:
     return fig
 
 
-def to_dot(net: Net, title: str, cap: float | None = None) -> str:
+def to_dot(net: Net, title: str) -> str:
     """The network as graphviz DOT text (``dot -Tpng solution.dot``)."""
-    scale = _weight_scale(net, cap)
-    norm, cmap = mcolors.Normalize(-scale, scale), style.cmap(CMAP)
+    scale = _weight_scale(net)
+    norm, cmap = mcolors.Normalize(-scale, scale), WEIGHTS
     lines = ["digraph network {", f'  label="{_dot_text(title)}";', "  rankdir=LR;",
              "  node [shape=circle, style=filled, fontsize=10];"]
     groups = ((KIND_INPUT, KIND_BIAS), (KIND_HIDDEN,), (KIND_OUTPUT,))

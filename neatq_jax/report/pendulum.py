@@ -180,9 +180,11 @@ def theta_figure(trace: Trace, title: str, out: Path, name: str,
     fig, ax = style.figure(layout="constrained")
     for sign in (-1, 1):
         ax.axhspan(sign * math.pi - math.pi / 6, sign * math.pi + math.pi / 6,
-                   color="0.9", lw=0)
-        ax.axhline(sign * math.pi, color="0.5", lw=0.8, ls="--")
-    ax.plot(trace["t"], trace["theta"], color=style.BEST, lw=1.2)
+                   color="0.9", lw=0, label="±30° of upright" if sign > 0 else None)
+        ax.axhline(sign * math.pi, color="0.5", lw=0.8, ls="--",
+                   label="upright (±π)" if sign > 0 else None)
+    ax.plot(trace["t"], trace["theta"], color=style.BEST, lw=1.2, label="θ")
+    ax.legend(fontsize=7, loc="upper left", ncol=3)
     ax.set_xlabel("time t [s]")
     ax.set_ylabel("angle θ [rad]")
     ax.set_title(title, fontsize=10)
@@ -205,7 +207,9 @@ def phase_figure(trace: Trace, params: phys.PendulumParams, title: str, out: Pat
     ax.autoscale()
     fig.colorbar(lines, ax=ax).set_label("time t / Tp (small-angle periods)")
     for x in (-math.pi, math.pi):
-        ax.axvline(x, color="0.5", lw=0.8, ls="--")
+        ax.axvline(x, color="0.5", lw=0.8, ls="--",
+                   label="upright (±π)" if x > 0 else None)
+    ax.legend(fontsize=7, loc="upper left")
     ax.set_xlabel("angle θ [rad]")
     ax.set_ylabel("θ̇ / ω  (ω = √(3 g d / L))")
     ax.set_title(title, fontsize=10)

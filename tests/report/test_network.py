@@ -29,7 +29,7 @@ def test_layout_puts_hidden_nodes_between_by_depth():
 
 
 def test_drawing_shows_recurrence_self_loops_and_disabled_genes():
-    fig = network.draw_network(network.parse_network(NET, "net"), "t", 8.0)
+    fig = network.draw_network(network.parse_network(NET, "net"), "t")
     patches = fig.axes[0].patches
     arrows = [p for p in patches if isinstance(p, FancyArrowPatch)]
     loops = [p for p in patches if isinstance(p, Circle) and not p.get_fill()]
@@ -40,7 +40,7 @@ def test_drawing_shows_recurrence_self_loops_and_disabled_genes():
 
 
 def test_dot_names_every_gene():
-    dot = network.to_dot(network.parse_network(NET, "net"), "title", 8.0)
+    dot = network.to_dot(network.parse_network(NET, "net"), "title")
     assert dot.startswith("digraph network {") and dot.rstrip().endswith("}")
     assert "n5 -> n5" in dot and "n3 -> n4" in dot
     assert 'n0 -> n3 [color="gray", style=dashed' in dot
