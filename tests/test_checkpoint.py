@@ -51,6 +51,7 @@ def _train_cmd(out: Path) -> list[str]:
         "--out",
         str(out),
         "--quiet",
+        "--no-report",  # checkpoints are tested here, not the report
         *SETS,
     ]
 
@@ -65,7 +66,7 @@ def _lines(run: Path) -> int:
 
 def _resume(run: Path, capsys, *extra: str) -> tuple[int, str]:
     """``neatq train --resume run`` in-process; (exit code, stderr)."""
-    code = cli.main(["train", "--resume", str(run), "--quiet", *extra])
+    code = cli.main(["train", "--resume", str(run), "--quiet", "--no-report", *extra])
     return code, capsys.readouterr().err
 
 
@@ -165,7 +166,8 @@ def runs(tmp_path_factory) -> tuple[Path, dict[str, Stopped]]:
     try:
         reference = base / "reference"
         code = cli.main(
-            ["train", str(SMOKE), "--out", str(reference), "--quiet", *SETS]
+            ["train", str(SMOKE), "--out", str(reference), "--quiet", "--no-report",
+             *SETS]
         )
     finally:
         watcher.join()

@@ -106,9 +106,13 @@ EPISODE_METRICS = {"walker": WALKER_EPISODE, "pendulum": PENDULUM_EPISODE,
                    "generic": GENERIC_EPISODE}
 
 
+def thesis_cell(thesis: dict[str, Any], key: str | None) -> str:
+    """The thesis' value for ``key``, blank where the thesis gives none."""
+    return fmt(thesis[key]) if key and key in thesis else ""
+
+
 def _thesis(summary: dict[str, Any], metric: Metric) -> str:
-    thesis = summary.get("thesis") or {}
-    return fmt(thesis.get(metric.thesis)) if metric.thesis else ""
+    return thesis_cell(summary.get("thesis") or {}, metric.thesis)
 
 
 def run_table(summary: dict[str, Any], metrics: list[Metric], title: str) -> Table:
@@ -173,8 +177,7 @@ def aggregate_table(labels: list[str], summaries: list[dict[str, Any]],
     """Rows: thesis, each run, mean ± sd, min–max; one column per metric
     ``(label, path, thesis key)``."""
     header = ["run", *(label for label, _, _ in metrics)]
-    rows = [["thesis", *(fmt(thesis.get(key)) if key else "" for _, _, key in
-                         metrics)]]
+    rows = [["thesis", *(thesis_cell(thesis, key) for _, _, key in metrics)]]
     rows += [[label, *(fmt(lookup(s, path)) for _, path, _ in metrics)]
              for label, s in zip(labels, summaries, strict=True)]
     mean_row, range_row = ["mean ± sd"], ["min–max"]

@@ -42,8 +42,10 @@ def test_neatq_report_shows_the_summary(run_dir, kind):
     thesis = summary["thesis"]
     for metric in tables.NEATQ_RUN + tables.FROZEN:
         _check(rows, metric.label, 1, tables.lookup(summary, metric.path))
-        if metric.thesis:
-            _check(rows, metric.label, 2, thesis.get(metric.thesis))
+        if metric.thesis in thesis:
+            _check(rows, metric.label, 2, thesis[metric.thesis])
+        else:  # the thesis gives no number for it
+            assert rows[metric.label][0][2] == "", metric.label
     # The episode table: solving episode, greedy, thesis.
     for metric in tables.EPISODE_METRICS[kind]:
         cells = rows[metric.label][-1]
