@@ -18,7 +18,8 @@ SMOKE = [str(ROOT / "configs" / "smoke_pendulum_neatq.toml"), "--set",
 
 def _train(*args: str) -> subprocess.CompletedProcess:
     done = subprocess.run([sys.executable, "-m", "neatq_jax.cli", "train", *args,
-                           "--quiet"], capture_output=True, text=True, timeout=400,
+                           "--quiet", "--no-report"], capture_output=True,
+                          text=True, timeout=400,
                           env={**os.environ, "NEATQ_HOST_DEVICES": "2"})
     assert done.returncode == 0, done.stderr
     return done

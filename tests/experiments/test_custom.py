@@ -86,10 +86,10 @@ def test_cartpole_trains_resumes_and_evaluates(tmp_path, capsys):
     small = ["--set", "neat.pop_size=20", "--set", "neatq.greedy_episodes=2",
              "--set", "neatq.episodes_per_individual=2"]
     cfg = str(ROOT / "configs" / "gymnax_cartpole.toml")
-    assert cli.main(["train", cfg, "--out", str(out), "--quiet", *small,
-                     "--set", "neatq.generations=1"]) == 0
+    assert cli.main(["train", cfg, "--out", str(out), "--quiet", "--no-report",
+                     *small, "--set", "neatq.generations=1"]) == 0
     assert cli.main(["train", "--resume", str(out), "--force", "--quiet",
-                     "--set", "neatq.generations=2"]) == 0
+                     "--no-report", "--set", "neatq.generations=2"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["task"] == "gymnax:CartPole-v1" and summary["generations_run"] >= 1
     saved = C.read_toml(out / "config.toml")

@@ -120,7 +120,7 @@ def test_greedy_solution_replays_to_success_with_evaluate(tmp_path, capsys):
     cfg.write_text('task = "_tasks:Coin"\n[neatq]\ngenerations = 3\n'
                    'episodes_per_individual = 2\nselection = "uniform"\n')
     out = tmp_path / "run"
-    assert cli.main(["train", str(cfg), "--out", str(out), "--quiet",
+    assert cli.main(["train", str(cfg), "--out", str(out), "--quiet", "--no-report",
                      *SMALL_NEAT]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["solved"] and summary["success_test"] == "greedy"
@@ -143,9 +143,9 @@ def test_the_example_user_task_trains_resumes_and_evaluates(tmp_path, capsys,
     monkeypatch.chdir(ROOT)  # examples/ is imported from the current directory
     out = tmp_path / "dock"
     args = ["train", "examples/docking.toml", "--out", str(out), "--quiet",
-            *SMALL_NEAT, "--set", "neatq.generations=2"]
+            "--no-report", *SMALL_NEAT, "--set", "neatq.generations=2"]
     assert cli.main(args) == 0
-    assert cli.main(["train", "--resume", str(out), "--force", "--quiet",
+    assert cli.main(["train", "--resume", str(out), "--force", "--quiet", "--no-report",
                      "--set", "neatq.generations=3"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     lines = (out / "metrics.jsonl").read_text().splitlines()
