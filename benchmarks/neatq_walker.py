@@ -138,12 +138,17 @@ def run_seed(seed: int, lanes: int, overrides: list[str],
         return train_config(cfg, exp, RunDir.create(Path(tmp) / "run"))
 
 
-def _train(config: str, seed: int, cache: str, out: Path) -> dict:
+def train_process(config: str, seed: int, cache: str, out: Path,
+                  overrides: list[str] = ()) -> dict:
+    """``neatq train`` in a fresh process with the compilation cache ``cache``;
+    its summary, with the whole process's wall time as ``process_s``."""
     env = {**os.environ, "NEATQ_CACHE_DIR": cache}
+    sets = [x for o in overrides for x in ("--set", o)]
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "neatq_jax.cli", "train", config,
                            "--seed", str(seed), "--out", str(out), "--quiet",
-                           "--force"], env=env, capture_output=True, text=True)
+                           "--force", "--no-report", *sets], env=env,
+                          capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if done.returncode:
         raise SystemExit(done.stderr)
@@ -158,8 +163,10 @@ def run_seeds(args) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
             cache = str(Path(tmp) / f"cache{seed}")
-            cold = _train(args.config, seed, cache, Path(tmp) / f"c{seed}")
-            warm = _train(args.config, seed, cache, Path(tmp) / f"w{seed}")
+            cold = train_process(args.config, seed, cache, Path(tmp) / f"c{seed}",
+                                 args.overrides)
+            warm = train_process(args.config, seed, cache, Path(tmp) / f"w{seed}",
+                                 args.overrides)
             cold_t.append(cold["process_s"])
             warm_t.append(warm["process_s"])
             per_gen = ((cold["wall_time_s"] - cold["compile_time_s"])

@@ -4,6 +4,11 @@
     python benchmarks/qtable.py --skip-full     # throughput table only
     NEATQ_HOST_DEVICES=1 python benchmarks/qtable.py   # all learners on one core
 
+The full run (the thesis' ≈5 min C++ timing) always uses the C++ listing's pendulum
+(m = 15 kg, L = 1.5 m: 357 steps per episode), which that timing ran, so the ratio
+compares like with like; the throughput table uses the thesis text's (``--listing``
+switches it too).
+
 Step slots are what the compiled loop executes (every episode takes
 ``steps_per_episode`` slots; a terminated episode idles through the rest), useful
 steps are the ones an episode really took. The script starts JAX with one host
@@ -109,9 +114,11 @@ def main() -> None:
         print(f"{r:>5} {row['compile_s']:>10.2f} {row['run_s']:>8.2f} "
               f"{row['slots_per_s'] / 1e6:>10.2f} {row['useful_per_s'] / 1e6:>11.2f}")
     if not args.skip_full:
-        full = full_run(env, qp)
+        listing = task.make_params(Q.physics_from_listing(), variant="tabular")
+        full = full_run(listing, qp)
         total = full["compile_s"] + full["run_s"]
-        print(f"full run: 1 learner x {qp.episodes:,} episodes: {full['run_s']:.1f} s "
+        print(f"full run (the listing's pendulum, {listing.max_steps} steps per "
+              f"episode): 1 learner x {qp.episodes:,} episodes: {full['run_s']:.1f} s "
               f"run + {full['compile_s']:.1f} s compile = {total:.1f} s; "
               f"{full['useful_steps'] / full['run_s'] / 1e6:.2f} M useful steps/s; "
               f"thesis C++ ~{THESIS_CPP_S:.0f} s -> {THESIS_CPP_S / total:.1f}x")

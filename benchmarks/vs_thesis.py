@@ -24,6 +24,7 @@ import platform
 import socket
 import statistics
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -215,7 +216,8 @@ def bench_walker(
     overrides: list[str],
     between: Callable[[], None] = lambda: None,
 ) -> dict[str, Any]:
-    """NEAT+Q walker (configs/walker_neatq.toml) to the first 30 s walk, per seed.
+    """NEAT+Q walker (configs/walker_neatq_thesis.toml) to the first 30 s walk, per
+    seed, each seed in fresh processes (cold, then warm compilation cache).
 
     ``between()`` runs before each seed and after the last (the peer's slices).
     """
@@ -227,16 +229,24 @@ def bench_walker(
     if generations < THESIS_WALKER_GENERATIONS:
         notes.append(f"at most {generations} generations per seed")
     rows = []
+    cache_root = Path(tempfile.mkdtemp(prefix="neatq-bench-"))
     for seed in range(seeds):
         between()
-        s = neatq_walker.run_seed(
-            seed, lanes, [f"neatq.generations={generations}", *overrides]
-        )
+        # Each seed is its own process: first with an empty compilation cache
+        # (cold), then again with the cache that run left (warm).
+        sets = [f"neatq.generations={generations}", f"neatq.lanes={lanes}",
+                *overrides]
+        cache = str(cache_root / f"cache{seed}")
+        s = neatq_walker.train_process(neatq_walker.DEFAULT_CONFIG, seed, cache,
+                                       cache_root / f"cold{seed}", sets)
+        warm = neatq_walker.train_process(neatq_walker.DEFAULT_CONFIG, seed, cache,
+                                          cache_root / f"warm{seed}", sets)
         gens = s["generations_run"]
         run_s = s["wall_time_s"] - s["compile_time_s"]
         solved = bool(s["solved"])
         # An unsolved seed: its time per generation times the thesis' 23 (at least).
         need = gens if solved else max(gens, THESIS_WALKER_GENERATIONS)
+        startup = s["process_s"] - s["wall_time_s"]  # JAX start, config, artefacts
         rows.append({
             "seed": seed,
             "solved": solved,
@@ -245,17 +255,21 @@ def bench_walker(
             "compile_s": s["compile_time_s"],
             "run_s": run_s,
             "wall_s": s["wall_time_s"],
+            "process_cold_s": s["process_s"],
+            "process_warm_s": warm["process_s"],
             "s_per_generation": run_s / gens,
             "env_steps": s["env_steps"],
             "episodes": s["episodes"],
             "env_steps_per_s": s["env_steps"] / run_s,
             "lane_utilisation": s["lane_utilisation"],
             "run_to_solution_s": run_s / gens * need,
+            "time_to_solution_s": startup + s["compile_time_s"] + run_s / gens * need,
             "extrapolated": not solved,
         })  # fmt: skip
         _say(
             f"  walker seed {seed}: solved={solved} generation "
-            f"{s['generation_solved'] or '-'} / {gens} run, {s['wall_time_s']:.1f} s"
+            f"{s['generation_solved'] or '-'} / {gens} run, {s['process_s']:.1f} s "
+            f"cold, {warm['process_s']:.1f} s warm (fresh processes)"
             + ("" if solved else " (not solved: time extrapolated to 23 gen.)"),
             ("scaled: " + "; ".join(notes)) if notes else "",
         )
@@ -268,11 +282,7 @@ def bench_walker(
         )
     note = ("scaled: " + "; ".join(notes)) if notes else ""
     run_s = sum(r["run_s"] for r in rows)
-    # Seed 0 pays the compile; later seeds hit JAX's in-process compile cache. Each
-    # seed's time to solution is that of a fresh process: seed 0's compile + its run.
-    compile_s = max(r["compile_s"] for r in rows)
-    for r in rows:
-        r["time_to_solution_s"] = compile_s + r["run_to_solution_s"]
+    compile_s = statistics.median(r["compile_s"] for r in rows)
     out = _timing(
         "NEAT+Q walker, pop 500 x 20 episodes/individual until the first 30 s walk "
         f"(IE, {lanes} lanes)",
@@ -282,8 +292,8 @@ def bench_walker(
         episodes=sum(r["episodes"] for r in rows),
         generations=sum(r["generations_run"] for r in rows), factor=1.0,
         tts=[r["time_to_solution_s"] for r in rows],
-        tts_basis=f"median and range over {seeds} seeds: wall time to the first "
-        "30 s episode, plus the compile of a fresh process",
+        tts_basis=f"median and range over {seeds} seeds: the whole fresh process "
+        "(cold compilation cache) to the first 30 s episode",
         scale_note=note,
     )  # fmt: skip
     # The sum over seeds is not one run: full scale is the median seed's.
@@ -297,6 +307,8 @@ def bench_walker(
     out["s_per_generation_median"] = per_gen
     out["speedup_per_generation"] = neatq_walker.THESIS_PER_GEN_S / per_gen
     out["seeds"] = rows
+    out["process_warm_s_median"] = statistics.median(r["process_warm_s"] for r in rows)
+    out["process_cold_s_median"] = statistics.median(r["process_cold_s"] for r in rows)
     return out
 
 
@@ -572,7 +584,8 @@ def _check(parser: argparse.ArgumentParser, size: dict[str, Any]) -> None:
         parser.error(f"--tabular-episodes: must be a multiple of {chunk:,}")
     size["tabular_chunk"] = chunk
     try:
-        experiments.load(ROOT / "configs" / "walker_neatq.toml", size["walker_set"])
+        experiments.load(ROOT / "configs" / "walker_neatq_thesis.toml",
+                         size["walker_set"])
     except C.ConfigError as err:
         parser.error(f"--walker-set: {err}")
 

@@ -102,7 +102,7 @@ def neatq_section(episodes_per_individual: int, lanes: int, *,
             episodes_per_individual, "episode budget per generation / P", lo=1),
         "selection": C.choice(e.selection, NQ.SELECTIONS, "which individual plays"),
         "lanes": C.integer(
-            lanes, "concurrent episodes for IE, all groups (0: one per individual)",
+            lanes, "concurrent episodes, all groups (0: one per individual)",
             lo=0),
         "groups": C.integer(
             e.groups, "selection groups: each plays its share of the population on "

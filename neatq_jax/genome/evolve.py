@@ -104,7 +104,13 @@ def _assign_species(
     return species, res.species_of, jnp.sum(founded, dtype=jnp.int32), res.overflow
 
 
-@partial(jax.jit, static_argnums=1)
+# NEAT's bookkeeping runs once a generation and takes milliseconds, but its
+# programs are large: LLVM's optimisations would triple their compile time for
+# nothing (the results are the same bit for bit; tested in tests/genome).
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+@partial(jax.jit, static_argnums=1, compiler_options=FAST_COMPILE)
 def init(key: jax.Array, params: NeatParams) -> NeatState:
     """Initial state: fully connected population `[P]`, speciated at `threshold`.
 
@@ -114,15 +120,13 @@ def init(key: jax.Array, params: NeatParams) -> NeatState:
     k_state, k_pop = jax.random.split(jax.random.wrap_key_data(key))
     # The barrier stops XLA from constant-folding the speciation of the (mostly
     # constant) initial genomes at compile time, which takes seconds.
-    pop = jax.lax.optimization_barrier(init_population(k_pop, params))
-    threshold = jnp.float32(params.threshold)
+    # The species records too: with them constant, XLA folds the first-match
+    # search over [P, S] at compile time (7 s at P = 10,000).
+    pop, species0, alive0, threshold = jax.lax.optimization_barrier((
+        init_population(k_pop, params), empty_species(params),
+        jnp.zeros(params.s_max, jnp.bool_), jnp.float32(params.threshold)))
     species, species_of, _, _ = _assign_species(
-        empty_species(params),
-        pop,
-        jnp.zeros(params.s_max, jnp.bool_),
-        threshold,
-        params,
-    )
+        species0, pop, alive0, threshold, params)
     return NeatState(
         population=pop,
         species_of=species_of,
@@ -148,7 +152,7 @@ def _sanitize(fitness: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     return clean, jnp.sum(bad, dtype=jnp.int32), jnp.sum(neg, dtype=jnp.int32)
 
 
-@partial(jax.jit, static_argnums=3)
+@partial(jax.jit, static_argnums=3, compiler_options=FAST_COMPILE)
 def _tell(
     state: NeatState, fitness: jax.Array, key: jax.Array, params: NeatParams
 ) -> tuple[NeatState, dict[str, jax.Array]]:

@@ -224,7 +224,8 @@ def _act(s: Setup, lanes: Lanes, fwd: Forward, y_out: jax.Array, q: jax.Array,
     finite = (jnp.all(jnp.isfinite(obs2), -1) & jnp.all(jnp.isfinite(q), -1)
               & weights_ok & jnp.isfinite(reward))
     bad = acting & ~finite
-    ended = terminated | truncated | bad
+    # A task's own time limit ends its episodes; the static bound guards the rest.
+    ended = terminated | truncated | bad | (lanes.length + 1 >= s.spec.max_steps)
     ret = lanes.ret + jnp.where(acting & finite, reward, 0.0)
     if s.spec.has_success:
         success = acting & info["success"] & finite

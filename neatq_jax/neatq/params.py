@@ -26,8 +26,8 @@ class EngineConfig:
     """Static NEAT+Q structure (hashable; a jit static argument).
 
     - ``selection``: who plays the next episode (:mod:`.selection`);
-    - ``lanes``: concurrent episodes for IE, all groups together (0: one per
-      individual); uniform selection always uses one lane per individual;
+    - ``lanes``: concurrent episodes, all groups together (0: one per
+      individual);
     - ``groups``: selection groups (:mod:`.engine`);
     - ``td_update``: the TD rule (:mod:`.td`), ``autodiff_iters`` its unrolled
       relaxation length;
@@ -59,10 +59,8 @@ class EngineConfig:
     fitness_last_episode: bool = False
 
     def num_lanes(self, pop_size: int) -> int:
-        """Lanes actually used, all groups together: P for uniform selection."""
-        if self.selection == "uniform" or self.lanes <= 0:
-            return pop_size
-        return min(self.lanes, pop_size)
+        """Lanes actually used, all groups together (0: one per individual)."""
+        return pop_size if self.lanes <= 0 else min(self.lanes, pop_size)
 
     def check_groups(self, pop_size: int) -> None:
         """Raise ValueError unless the groups split P and the lanes evenly."""

@@ -6,7 +6,8 @@ spent or nobody may start). ``stats`` are the per-individual episode records of
 the generation so far (:class:`Stats`); the engine updates them when an episode
 ends, so a selector can be driven and tested on its own.
 
-- :func:`uniform`: lane i plays individual i, ``episodes_per_individual`` times.
+- :func:`uniform`: every individual ``episodes_per_individual`` times; a free lane
+  takes the not-running individual with the fewest episodes so far.
 - :func:`interval_estimation` (Whiteson's IE): every individual once, in index
   order (the listing's first pass); then each free lane takes the not-running
   individual with the highest upper bound μ + z σ / √e. With one lane this is the
@@ -47,13 +48,25 @@ def empty_stats(pop_size: int) -> Stats:
                  jnp.zeros((pop_size,), jnp.bool_))
 
 
+def _fill(score: jax.Array, free: jax.Array, n_lanes: int) -> jax.Array:
+    """The free lanes ``[L]``, in order, get the best-scoring individuals; none
+    where the score is −inf (not allowed to start)."""
+    value, best = jax.lax.top_k(score, n_lanes)
+    rank = jnp.clip(jnp.cumsum(free.astype(jnp.int32)) - 1, 0, n_lanes - 1)
+    return jnp.where(free & (value[rank] > -jnp.inf), best[rank], UNSET)
+
+
 def uniform(episodes_per_individual: int, n_lanes: int) -> Selector:
-    """Lane i plays individual i until it has had its episodes (``n_lanes = P``)."""
-    lane_ids = jnp.arange(n_lanes, dtype=jnp.int32)
+    """Every individual the same number of episodes: each free lane takes a
+    not-running individual with the fewest episodes so far (ties: lowest index),
+    so no lane waits for another's long episodes."""
 
     def choose(stats: Stats, free: jax.Array, started: jax.Array, hp: Hyper):
-        ok = free & (stats.episodes[lane_ids] < episodes_per_individual)
-        return jnp.where(ok, lane_ids, UNSET)
+        p_size = stats.episodes.shape[0]
+        order = jnp.arange(p_size, dtype=jnp.float32)
+        eligible = ~stats.running & (stats.episodes < episodes_per_individual)
+        score = -(stats.episodes.astype(jnp.float32) * p_size + order)
+        return _fill(jnp.where(eligible, score, -jnp.inf), free, n_lanes)
 
     return choose
 
@@ -86,10 +99,8 @@ def interval_estimation(
         # Unseen individuals first, in index order (the listing's first pass).
         score = jnp.where(unseen, 3e38 - order * 1e32, ucb)
         score = jnp.where(stats.running, -jnp.inf, score)
-        _, best = jax.lax.top_k(score, n_lanes)
         rank = jnp.cumsum(free.astype(jnp.int32)) - 1
-        allowed = free & (started + rank < budget)
-        return jnp.where(allowed, best[jnp.clip(rank, 0, n_lanes - 1)], UNSET)
+        return _fill(score, free & (started + rank < budget), n_lanes)
 
     return choose
 

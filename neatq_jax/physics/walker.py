@@ -291,10 +291,11 @@ def velocities(state: Array, params: WalkerParams) -> WalkerVelocities:
     )
 
 
-def foot_height(state: Array, params: WalkerParams) -> Array:
+def foot_height(state: Array, params: WalkerParams, t: Trig | None = None) -> Array:
     """Swing-foot height above the ground line, h = L1 sin θ1 + L1 sin θ2. Scalar."""
     c = _consts(params, _dtype(state))
-    return c.L1 * (jnp.sin(state[0]) + jnp.sin(state[1]))
+    t = trig(state) if t is None else t
+    return c.L1 * (t.s1 + t.s2)
 
 
 def kinetic_energy(state: Array, params: WalkerParams) -> Array:
@@ -483,7 +484,8 @@ def rk4_step(
 
 
 def heel_strike(
-    state: Array, prev_foot_height: Array | float, params: WalkerParams
+    state: Array, prev_foot_height: Array | float, params: WalkerParams,
+    t: Trig | None = None,
 ) -> Array:
     """Heel-strike guard (listing / SPEC §6). Boolean scalar.
 
@@ -493,7 +495,7 @@ def heel_strike(
     """
     dtype = _dtype(state)
     prev = jnp.asarray(prev_foot_height).astype(dtype)
-    h = foot_height(state, params)
+    h = foot_height(state, params, t)
     return (
         (prev > 0)
         & (h <= 0)
@@ -503,33 +505,31 @@ def heel_strike(
     )
 
 
-def _impact_jacobians(state: Array, c: _Consts) -> tuple[Array, Array, Array]:
-    """COM velocity Jacobians d v / d θ̇, [3 bodies, 2, 3], for both pinned feet.
+class Trig(NamedTuple):
+    """sin and cos of the three angles of a state (each a scalar).
 
-    Bodies in old labels: old stance leg, old swing leg, torso. Returns
-    (J_old: old stance foot pinned, J_new: old swing foot pinned, masses [3]).
+    One step of the walker needs them many times (reward, heel strike, impact,
+    fall test, foot height, hip position); computed once, and after the leg swap
+    derived by sign flips, they cost six transcendental calls instead of about 20.
     """
-    n1, n2, n3 = _n(state[0]), _n(state[1]), _n(state[2])
-    z = jnp.zeros_like(n1)
-    a2 = (1 - c.d1) * c.L1
-    a3 = c.d3 * c.L3
-    J_old = jnp.stack(
-        [
-            jnp.stack([c.d1 * c.L1 * n1, z, z], axis=-1),
-            jnp.stack([c.L1 * n1, a2 * n2, z], axis=-1),
-            jnp.stack([c.L1 * n1, z, a3 * n3], axis=-1),
-        ]
-    )
-    # With the old swing foot S pinned: hip = S − L1 e2, so v_hip = −L1 θ̇2 n2.
-    J_new = jnp.stack(
-        [
-            jnp.stack([-a2 * n1, -c.L1 * n2, z], axis=-1),
-            jnp.stack([z, -c.d1 * c.L1 * n2, z], axis=-1),
-            jnp.stack([z, -c.L1 * n2, a3 * n3], axis=-1),
-        ]
-    )
-    masses = jnp.stack([c.m1, c.m1, c.m3])
-    return J_old, J_new, masses
+
+    s1: Array
+    c1: Array
+    s2: Array
+    c2: Array
+    s3: Array
+    c3: Array
+
+
+def trig(state: Array) -> Trig:
+    """:class:`Trig` of ``state``'s angles θ1, θ2, θ3."""
+    return Trig(jnp.sin(state[0]), jnp.cos(state[0]), jnp.sin(state[1]),
+                jnp.cos(state[1]), jnp.sin(state[2]), jnp.cos(state[2]))
+
+
+def swapped_trig(t: Trig) -> Trig:
+    """:class:`Trig` after the leg swap θ1⁺ = θ2 − π, θ2⁺ = θ1 + π, θ3⁺ = θ3."""
+    return Trig(-t.s2, -t.c2, -t.s1, -t.c1, t.s3, t.c3)
 
 
 def _solve3(A: Array, rhs: Array) -> Array:
@@ -546,24 +546,44 @@ def _solve3(A: Array, rhs: Array) -> Array:
     return (co @ rhs) / det
 
 
-def impact_velocities(state: Array, params: WalkerParams) -> Array:
+def impact_velocities(state: Array, params: WalkerParams, t: Trig | None = None
+                      ) -> Array:
     """Post-impact [θ̇1, θ̇2, θ̇3] in the OLD labels (before the leg swap). [3].
 
     Plastic impact about the swing foot: with the old swing foot pinned and the old
-    stance foot free, Jnewᵀ M Jnew θ̇⁺ = Jnewᵀ M Jold θ̇⁻. This is the reduced form of
-    M(q̇⁺ − q̇⁻) + Φqᵀ Λ = 0, Φq q̇⁺ = 0, and it conserves the whole system's angular
-    momentum about the impact point and the old stance leg's and the torso's, each
-    about the hip.
+    stance foot free, Jnewᵀ M Jnew θ̇⁺ = Jnewᵀ M Jold θ̇⁻, J the bodies' COM velocity
+    Jacobians. This is the reduced form of M(q̇⁺ − q̇⁻) + Φqᵀ Λ = 0, Φq q̇⁺ = 0, and
+    it conserves the whole system's angular momentum about the impact point and the
+    old stance leg's and the torso's, each about the hip. Written out in closed
+    form: A = JnewᵀMJnew and B = JnewᵀMJold have the entries below, with
+    c_ij = cos(θi − θj) from ``t`` (:func:`trig`); A is positive definite.
     """
     dtype = _dtype(state)
     c = _consts(params, dtype)
-    J_old, J_new, masses = _impact_jacobians(state, c)
-    A = jnp.einsum("kdi,k,kdj->ij", J_new, masses, J_new)
-    B = jnp.einsum("kdi,k,kdj->ij", J_new, masses, J_old)
+    t = trig(state) if t is None else t
+    c12 = t.c1 * t.c2 + t.s1 * t.s2
+    c13 = t.c1 * t.c3 + t.s1 * t.s3
+    c23 = t.c2 * t.c3 + t.s2 * t.s3
+    a2 = (1 - c.d1) * c.L1  # hip → either leg's COM
+    a3 = c.d3 * c.L3  # hip → torso COM
+    L1, d1, m1, m3 = c.L1, c.d1, c.m1, c.m3
+    zero = jnp.zeros_like(c12)
+    A = jnp.stack([
+        jnp.stack([m1 * a2 * a2, m1 * a2 * L1 * c12, zero]),
+        jnp.stack([m1 * a2 * L1 * c12, (m1 + m1 * d1 * d1 + m3) * L1 * L1,
+                   -m3 * L1 * a3 * c23]),
+        jnp.stack([zero, -m3 * L1 * a3 * c23, m3 * a3 * a3]),
+    ])
+    B = jnp.stack([
+        jnp.stack([-m1 * a2 * d1 * L1, zero, zero]),
+        jnp.stack([-(2 * m1 * d1 + m3) * L1 * L1 * c12, -m1 * d1 * L1 * a2,
+                   -m3 * L1 * a3 * c23]),
+        jnp.stack([m3 * a3 * L1 * c13, zero, m3 * a3 * a3]),
+    ])
     return _solve3(A, B @ state[3:6])
 
 
-def impact(state: Array, params: WalkerParams) -> Array:
+def impact(state: Array, params: WalkerParams, t: Trig | None = None) -> Array:
     """Plastic heel-strike impact followed by the leg swap (``momentum20``). [8].
 
     Relabels θ1⁺ = θ2⁻ − π, θ2⁺ = θ1⁻ + π, θ3⁺ = θ3⁻; θ̇1⁺ is the old swing leg's
@@ -571,7 +591,7 @@ def impact(state: Array, params: WalkerParams) -> Array:
     (indices 6, 7: T3 torso, T2 hip) carry over unchanged: T2 keeps driving whichever
     leg is now the swing leg. The new stance foot becomes the origin.
     """
-    w = impact_velocities(state, params)
+    w = impact_velocities(state, params, t)
     new = jnp.stack(
         [
             state[1] - math.pi,
@@ -629,14 +649,11 @@ def impact_dae_velocities(state: Array, params: WalkerParams) -> Array:
 # ---------------------------------------------------------------------------
 
 
-def terminated(state: Array) -> Array:
+def terminated(state: Array, t: Trig | None = None) -> Array:
     """Fall predicate (listing): sin θ1 < sin 45°, sin θ3 < sin 45° or sin θ2 > 0.
 
     I.e. stance leg or torso more than 45° from the ground normal, or the swing foot
     above the hip. Boolean scalar.
     """
-    return (
-        (jnp.sin(state[0]) < _SIN45)
-        | (jnp.sin(state[2]) < _SIN45)
-        | (jnp.sin(state[1]) > 0)
-    )
+    t = trig(state) if t is None else t
+    return (t.s1 < _SIN45) | (t.s3 < _SIN45) | (t.s2 > 0)

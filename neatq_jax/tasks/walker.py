@@ -200,22 +200,25 @@ def advance(
     dtype = x0.dtype
     activation = phys.action_to_activation(action, dtype)
     x = phys.rk4_step(x0, activation, p)
-    reward = (jnp.cos(x[0]) - state.cos_theta1_prev) * jnp.sin(x[2])
+    t = phys.trig(x)  # every sin and cos of the step, once
+    reward = (t.c1 - state.cos_theta1_prev) * t.s3
 
-    strike = phys.heel_strike(x, state.prev_foot_height, p)
+    strike = phys.heel_strike(x, state.prev_foot_height, p, t)
+    L1 = jnp.asarray(p.L1).astype(dtype)
     # The new stance foot is the old swing foot; its x is this step's length.
-    step_length = phys.points(x, p).swing_foot[0]
-    x = jnp.where(strike, phys.impact(x, p), x)
+    step_length = L1 * (t.c1 + t.c2)
+    x = jnp.where(strike, phys.impact(x, p, t), x)
+    t = jax.tree.map(lambda a, b: jnp.where(strike, a, b), phys.swapped_trig(t), t)
     stance_x = state.stance_x + jnp.where(strike, step_length, 0)
 
     step = state.step + 1
-    terminated = phys.terminated(x)
+    terminated = phys.terminated(x, t)
     truncated = (step >= params.max_steps) & ~terminated
     new_state = EnvState(
         physics=x,
         step=step,
-        prev_foot_height=phys.foot_height(x, p),  # post-impact, as the listing
-        cos_theta1_prev=jnp.cos(x[0]),  # post-impact: the relabelling earns nothing
+        prev_foot_height=phys.foot_height(x, p, t),  # post-impact, as the listing
+        cos_theta1_prev=t.c1,  # post-impact: the relabelling earns nothing
         strikes=state.strikes + strike.astype(jnp.int32),
         stance_x=stance_x,
         last_strike_step=jnp.where(strike, step, state.last_strike_step),
@@ -225,7 +228,7 @@ def advance(
         "success": truncated,
         "activation": activation,
         "stance_x": stance_x,
-        "hip_x": hip_x(new_state, params),
+        "hip_x": stance_x + L1 * t.c1,
     }
     obs = observation(new_state, params)
     return obs, new_state, reward, terminated, truncated, info

@@ -141,3 +141,26 @@ def test_evolve_callback_and_xor_solves():
     assert {"species", "threshold", "mean_hidden_nodes", "skipped_add_node"} <= set(
         result.history[-1]
     )
+
+
+def test_fast_compile_of_tell_gives_the_same_generations():
+    # tell is compiled without LLVM's optimisations (evolve.FAST_COMPILE): the
+    # next generations must be the same bit for bit as fully optimised code.
+    import importlib
+
+    import chex
+
+    module = importlib.import_module("neatq_jax.genome.evolve")
+    p = NeatParams(n_inputs=3, n_outputs=2, pop_size=24, n_max=10, c_max=20, s_max=8)
+    state = init(jax.random.key(0), p)
+    key = jax.random.key_data(jax.random.key(1))
+    fit = jnp.linspace(0.0, 3.0, 24, dtype=jnp.float32)
+    lowered = _tell.lower(state, fit, key, p)
+    fast = lowered.compile(compiler_options=module.FAST_COMPILE)
+    full = lowered.compile(compiler_options={"xla_backend_optimization_level": 2})
+    for g in range(3):
+        fit = jax.random.uniform(jax.random.key(g), (24,)) * 5
+        a, _ = fast(state, fit, key)
+        b, _ = full(state, fit, key)
+        chex.assert_trees_all_equal(a, b)
+        state = a

@@ -56,9 +56,35 @@ def test_ie_fills_free_lanes_with_distinct_idle_individuals():
     assert list(few[[0, 2]]) == best[:2] and few[3] == -1
 
 
-def test_uniform_gives_lane_i_individual_i_until_its_budget():
-    stats = S.empty_stats(4)._replace(episodes=jnp.asarray([0, 3, 1, 2], jnp.int32))
-    got = S.uniform(3, 4)(stats, jnp.ones((4,), jnp.bool_), jnp.int32(0), NQ.hyper())
+def test_uniform_gives_free_lanes_the_idle_individuals_with_fewest_episodes():
+    stats = S.empty_stats(5)._replace(
+        episodes=jnp.asarray([0, 3, 1, 2, 1], jnp.int32),
+        running=jnp.asarray([False, False, False, False, True]))
+    free = jnp.asarray([True, False, True, True])
+    got = S.uniform(3, 4)(stats, free, jnp.int32(0), NQ.hyper())
+    # 1 has its 3 episodes and 4 is running: 0 (0 episodes), 2 (1), 3 (2).
     np.testing.assert_array_equal(got, [0, -1, 2, 3])
+    done = stats._replace(episodes=jnp.asarray([3, 3, 3, 3, 2], jnp.int32))
+    np.testing.assert_array_equal(S.uniform(3, 4)(done, free, jnp.int32(0),
+                                                  NQ.hyper()), [-1, -1, -1, -1])
     with pytest.raises(ValueError, match="unknown selection"):
         S.make_selector("softmax", 3, 4, 4)
+
+
+def test_uniform_with_few_lanes_still_gives_everyone_the_same_budget():
+    rng = np.random.default_rng(0)
+    lengths = rng.integers(1, 6, 9)  # episodes of unequal length
+    stats, lanes, clock = S.empty_stats(9), np.full(3, -1), np.zeros(3, int)
+    choose = jax.jit(S.uniform(4, 3))
+    for _ in range(200):
+        free = jnp.asarray(lanes < 0)
+        new = np.asarray(choose(stats, free, jnp.int32(0), NQ.hyper()))
+        stats, _ = S.record_starts(stats, jnp.asarray(new, jnp.int32))
+        for i in np.flatnonzero(new >= 0):
+            lanes[i], clock[i] = new[i], lengths[new[i]]
+        clock -= 1
+        done = (lanes >= 0) & (clock <= 0)
+        stats = S.record_episodes(stats, jnp.asarray(lanes, jnp.int32),
+                                  jnp.ones(3, jnp.float32), jnp.asarray(done))
+        lanes[done] = -1
+    np.testing.assert_array_equal(stats.episodes, 4)
