@@ -5,7 +5,9 @@ selection groups (``neatq.groups``) each run their own loop, so with one host
 device per core they run in parallel. XLA reads the flag once, when JAX starts, so
 this module must be imported before anything imports JAX. An
 ``--xla_force_host_platform_device_count`` already in ``XLA_FLAGS`` is respected;
-``NEATQ_HOST_DEVICES=N`` picks another count (1 turns the split off).
+``NEATQ_HOST_DEVICES=N`` picks another count (1 turns the split off), at most
+:data:`MAX_HOST_DEVICES`: each host device costs memory (100,000 of them took
+2.4 GB before a single array), and more devices than cores only take turns.
 """
 
 from __future__ import annotations
@@ -14,16 +16,18 @@ import os
 import sys
 
 _FLAG = "--xla_force_host_platform_device_count"
+MAX_HOST_DEVICES = 1024
 
 
 def host_device_count() -> int:
     """Cores this process may run on (``NEATQ_HOST_DEVICES`` overrides)."""
     wanted = os.environ.get("NEATQ_HOST_DEVICES")
     if wanted is not None:
-        if not (wanted.strip().isdigit() and int(wanted) >= 1):
+        text = wanted.strip()
+        if not (text.isdigit() and 1 <= int(text) <= MAX_HOST_DEVICES):
             sys.stderr.write(
-                f"neatq: error: NEATQ_HOST_DEVICES must be a positive integer, "
-                f"got {wanted!r}\n"
+                f"neatq: error: NEATQ_HOST_DEVICES must be a positive integer at "
+                f"most {MAX_HOST_DEVICES}, got {wanted!r}\n"
             )
             raise SystemExit(2)
         return int(wanted)

@@ -16,6 +16,10 @@ detect flipped bytes in a data file (it restores them silently). On resume,
 warns on stderr (one line) about every newer one it skips and moves those to
 ``<run>/checkpoints.skipped/``, and cuts ``metrics.jsonl`` back to the lines
 written when that step was saved, so the resumed run rewrites the rest exactly.
+A checkpoint records those lines' count, length and SHA-256: when
+``metrics.jsonl`` no longer holds them intact (cut short, damaged), the resume
+falls back to the newest checkpoint whose lines it does hold, in one warning
+line. A run with no checkpoint yet (stopped before checkpoint 0) starts over.
 
 PRNG keys are stored as ``jax.random.key_data`` (typed keys in the state are
 converted on save and re-wrapped on restore); restores use an explicit target
@@ -51,9 +55,14 @@ import orbax.checkpoint as ocp
 
 from neatq_jax import __version__
 from neatq_jax import config as C
-from neatq_jax.rundir import SKIPPED_CHECKPOINTS, RunDir, write_atomic
+from neatq_jax.rundir import (
+    CHECKPOINT_DIR,
+    SKIPPED_CHECKPOINTS,
+    RunDir,
+    checkpoint_steps,
+    write_atomic,
+)
 
-CHECKPOINT_DIR = "checkpoints"
 FORMAT = 1  # bump when the metadata layout changes
 _ITEMS = ("state", "meta")
 _TMP = re.compile(r"^(\d+)\.orbax-checkpoint-tmp")
@@ -101,14 +110,6 @@ def warn(message: str) -> None:
 def config_sha256(config_text: str) -> str:
     """SHA-256 (hex) of a resolved config's TOML text."""
     return hashlib.sha256(config_text.encode()).hexdigest()
-
-
-def checkpoint_steps(run_path: str | Path) -> list[int]:
-    """Steps with a finished (renamed) checkpoint dir in a run dir, ascending."""
-    directory = Path(run_path) / CHECKPOINT_DIR
-    if not directory.is_dir():
-        return []
-    return sorted(int(p.name) for p in directory.iterdir() if p.name.isdigit())
 
 
 def _is_key(x: Any) -> bool:
@@ -325,6 +326,7 @@ class Checkpointer:
             "wall_time_s": float(wall_time_s),
             "metrics_lines": lines,
             "metrics_bytes": nbytes,
+            "metrics_sha256": self.run.metrics_sha256(),
             "state_sha256": state_sha256(state),
             "saved_unix_time": time.time(),
             "extra": extra or {},
@@ -343,10 +345,12 @@ class Checkpointer:
                 mgr.wait_until_finished()
         except Exception as err:
             self._remove_tmp(step)
+            kept = ("earlier checkpoints are intact, continue with" if step else
+                    "no checkpoint was written yet; start it again with")
             raise CheckpointError(
                 f"cannot write checkpoint {step} to {self.directory}: "
-                f"{_reason(err)}; earlier checkpoints are intact, continue with "
-                f"neatq train --resume {self.run.path} once this is fixed"
+                f"{_reason(err)}; {kept} neatq train --resume {self.run.path} once "
+                "this is fixed"
             ) from None
         self.last_saved = step
         self.save_seconds.append(time.perf_counter() - t0)
@@ -364,9 +368,9 @@ class Checkpointer:
         return sorted(found)
 
     def _shape_mismatch(self, step: int, target: PyTree) -> str | None:
-        """The first array whose shape in checkpoint ``step`` differs from
-        ``target``'s, described; None if none does or the metadata cannot be read
-        (the restore then reports what is wrong)."""
+        """How checkpoint ``step``'s arrays differ from ``target``'s (other names,
+        or the first other shape), described; None if they agree or the metadata
+        cannot be read (the restore then reports what is wrong)."""
         try:
             with _quiet_orbax():
                 meta = ocp.StandardCheckpointer().metadata(
@@ -375,19 +379,71 @@ class Checkpointer:
             saved = _shapes(getattr(meta, "item_metadata", meta))
         except Exception:
             return None
-        for name, shape in _shapes(target).items():
-            if name in saved and saved[name] != shape:
-                return f"{name} is {list(saved[name])} there but {list(shape)} here"
+        if not saved:  # unreadable metadata: the restore says what is wrong
+            return None
+        wanted = _shapes(target)
+        lacks = sorted(set(wanted) - set(saved))
+        extra = sorted(set(saved) - set(wanted))
+        if lacks or extra:
+            return (f"other arrays ({'lacks ' + lacks[0] if lacks else ''}"
+                    f"{', ' if lacks and extra else ''}"
+                    f"{'has ' + extra[0] if extra else ''} there); it was saved by "
+                    "another task or version")
+        for name, shape in wanted.items():
+            if saved[name] != shape:
+                return (f"arrays of other sizes ({name} is {list(saved[name])} "
+                        f"there but {list(shape)} here)")
         return None
 
-    def restore_latest(self, template: PyTree) -> Restored:
+    def _restore_step(self, step: int, target: PyTree) -> tuple[PyTree, dict]:
+        """State and metadata of checkpoint ``step``, verified (raises if not)."""
+        with _quiet_orbax():
+            out = self._mgr().restore(
+                step,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(target, strict=True),
+                    meta=ocp.args.JsonRestore(),
+                ),
+            )
+        state, meta = out.state, out.meta
+        missing = [k for k in _REQUIRED_META if k not in (meta or {})]
+        if missing:
+            raise ValueError(f"metadata lacks {', '.join(missing)}")
+        if state_sha256(state) != meta["state_sha256"]:
+            raise ValueError("state does not match its SHA-256")
+        return state, dict(meta)
+
+    def _read_meta(self, step: int) -> dict[str, Any] | None:
+        """Checkpoint ``step``'s metadata alone, or None if it cannot be read."""
+        try:
+            with _quiet_orbax():
+                out = self._mgr().restore(
+                    step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
+            return dict(out.meta)
+        except Exception:
+            return None
+
+    def _metrics_mismatch(self, step: int) -> bool:
+        """Whether ``metrics.jsonl`` lacks (or has damaged) the lines checkpoint
+        ``step`` recorded; unreadable metadata is left to the restore."""
+        meta = self._read_meta(step)
+        if meta is None or "metrics_bytes" not in meta:
+            return False
+        return not self.run.metrics_match(
+            int(meta.get("metrics_lines", -1)), int(meta["metrics_bytes"]),
+            meta.get("metrics_sha256"))
+
+    def restore_latest(self, template: PyTree, *, match_metrics: bool = False
+                       ) -> Restored:
         """Restore the newest checkpoint that reads and verifies.
 
         ``template`` is a state of the right structure (concrete arrays or
         ``jax.ShapeDtypeStruct`` leaves); shapes and dtypes must match exactly.
         Newer unreadable or corrupt steps are skipped with one warning line each
         and moved to ``<run>/checkpoints.skipped``; raises CheckpointError when
-        there is none.
+        there is none. With ``match_metrics``, steps whose recorded lines
+        ``metrics.jsonl`` no longer holds intact are skipped (and moved) too,
+        with one warning line.
         """
         complete = checkpoint_steps(self.run.path)
         newest = complete[-1] if complete else -1
@@ -407,30 +463,21 @@ class Checkpointer:
         mismatch = self._shape_mismatch(complete[-1], target)
         if mismatch:
             raise CheckpointError(
-                f"checkpoint {complete[-1]} in {self.directory} holds arrays of "
-                f"other sizes ({mismatch}); a resume cannot change array sizes "
-                "(population size, n_max, c_max, episode length): resume with the "
-                "config it was saved with"
+                f"checkpoint {complete[-1]} in {self.directory} holds {mismatch}; "
+                "a resume cannot change array sizes (population size, n_max, "
+                "c_max, episode length) or the task: resume with the config it "
+                "was saved with"
             )
         failed: list[int] = []
+        unmatched: list[int] = []
         last_reason = "orbax lists no step"
         steps = sorted(mgr.all_steps(), reverse=True)
         for i, step in enumerate(steps):
+            if match_metrics and self._metrics_mismatch(step):
+                unmatched.append(step)
+                continue
             try:
-                with _quiet_orbax():
-                    out = mgr.restore(
-                        step,
-                        args=ocp.args.Composite(
-                            state=ocp.args.StandardRestore(target, strict=True),
-                            meta=ocp.args.JsonRestore(),
-                        ),
-                    )
-                state, meta = out.state, out.meta
-                missing = [k for k in _REQUIRED_META if k not in (meta or {})]
-                if missing:
-                    raise ValueError(f"metadata lacks {', '.join(missing)}")
-                if state_sha256(state) != meta["state_sha256"]:
-                    raise ValueError("state does not match its SHA-256")
+                state, meta = self._restore_step(step, target)
             except Exception as err:
                 failed.append(step)
                 then = (
@@ -445,13 +492,28 @@ class Checkpointer:
                 last_reason = _reason(err)
                 continue
             self._set_aside(failed)
+            self._set_aside(unmatched, quiet=True)
+            if unmatched:
+                warn(f"{self.run.file('metrics.jsonl')} lacks or has damaged lines "
+                     f"that checkpoint(s) {sorted(unmatched)} recorded; resuming "
+                     f"from checkpoint {step}, the newest that matches its first "
+                     f"{meta['metrics_lines']} lines (the newer ones are moved to "
+                     f"{self.run.path / SKIPPED_CHECKPOINTS})")
             self.last_saved = step
-            return Restored(step, _rewrap(template, state), dict(meta))
+            return Restored(step, _rewrap(template, state), meta)
+        if unmatched and not failed:
+            found = self.run.metrics_position()[0]
+            raise CheckpointError(
+                f"{self.run.file('metrics.jsonl')} is damaged or cut short ("
+                f"{found} lines): it matches none of the checkpoints "
+                f"{sorted(unmatched)}; nothing was changed; start the run over "
+                "with --force"
+            )
         raise CheckpointError(
             f"no usable checkpoint in {self.directory} (newest: {last_reason})"
         )
 
-    def _set_aside(self, steps: list[int]) -> None:
+    def _set_aside(self, steps: list[int], quiet: bool = False) -> None:
         """Move skipped steps out of orbax's directory so they can be re-saved."""
         if not steps:
             return
@@ -460,18 +522,35 @@ class Checkpointer:
         for step in steps:
             dest = aside / f"{step}-{time.strftime('%Y%m%d-%H%M%S')}"
             os.replace(self.directory / str(step), dest)
-        warn(f"moved skipped checkpoint(s) {steps} to {aside}")
+        if not quiet:
+            warn(f"moved skipped checkpoint(s) {steps} to {aside}")
         self._mgr().reload()
 
-    def resume(self, template: PyTree, *, force: bool = False) -> Restored:
+    def unstarted(self) -> bool:
+        """Whether the run stopped before its first checkpoint (killed while
+        compiling, or checkpoint 0 failed): True once the leftovers of that save
+        are gone and ``config.toml`` is this config, so it can start over (see
+        :meth:`~neatq_jax.rundir.RunDir.unstarted`)."""
+        if not self.run.unstarted():
+            return False
+        self._remove_tmp()
+        path = self.run.file("config.toml")
+        if not path.is_file() or path.read_text() != self.config_text:
+            write_atomic(path, self.config_text.encode())
+        return True
+
+    def resume(self, template: PyTree, *, force: bool = False,
+               last_step: int | None = None, unit: str = "steps") -> Restored:
         """Restore the latest checkpoint, check its config and rewind metrics.
 
-        A config other than the one the checkpoint was saved with is refused,
-        naming the differing keys, unless ``force``. ``metrics.jsonl`` is then
-        cut to the lines it held at that checkpoint (atomically), and the run's
-        ``config.toml`` becomes this config.
+        The checkpoint is the newest that restores, verifies and matches the
+        intact lines of ``metrics.jsonl``. A config other than the one it was
+        saved with is refused, naming the differing keys, unless ``force``; so is
+        a checkpoint past ``last_step`` (a resume cannot shorten a run).
+        ``metrics.jsonl`` is then cut to the lines it held at that checkpoint
+        (atomically), and the run's ``config.toml`` becomes this config.
         """
-        restored = self.restore_latest(template)
+        restored = self.restore_latest(template, match_metrics=True)
         meta = restored.metadata
         if meta.get("config_sha256") != self.config_sha256 and not force:
             try:
@@ -484,7 +563,14 @@ class Checkpointer:
                 f"with, in: {', '.join(keys) or '(formatting)'}; pass --force to "
                 "resume with it anyway"
             )
-        self.run.rewind_metrics(int(meta["metrics_lines"]), int(meta["metrics_bytes"]))
+        if last_step is not None and restored.step > last_step:
+            raise CheckpointError(
+                f"checkpoint {restored.step} is past the {last_step} {unit} this "
+                "config runs; a resume cannot shorten a run (resume with at least "
+                f"{restored.step} {unit}, or start over with --force)"
+            )
+        self.run.rewind_metrics(int(meta["metrics_lines"]), int(meta["metrics_bytes"]),
+                                meta.get("metrics_sha256"))
         # Only now, with a state that fits, does a --force config replace the
         # run's: a refused resume leaves config.toml as it was.
         path = self.run.file("config.toml")

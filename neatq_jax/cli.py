@@ -1,18 +1,26 @@
 """The ``neatq`` command line: ``neatq train``, ``evaluate``, ``tasks``, ``bench``.
 
-User mistakes (bad configs, overrides, run directories, missing checkpoints)
-print one line ``neatq: error: ...`` and exit 2. During training, SIGINT/SIGTERM
-save a checkpoint and exit 130/143 with the ``neatq train --resume`` line to
-continue; a second Ctrl-C aborts at once (exit 130, earlier checkpoints kept).
+User mistakes (bad configs, overrides, run directories, missing checkpoints,
+sizes the machine cannot hold, a run directory another process is using) and
+failures (a full disk, damaged artefacts) print one line ``neatq: error: ...``
+and exit 2. During training, SIGINT/SIGTERM save a checkpoint and exit 130/143
+with the ``neatq train --resume`` line to continue; a second Ctrl-C aborts at
+once (exit 130, earlier checkpoints kept). ``train`` holds the run directory's
+lock for the whole run; ``evaluate`` reads under a shared lock and writes
+nothing but ``--out FILE``. docs/guarantees.md has the whole contract.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import logging
 import os
 import sys
 import time
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 # _host_devices must load before JAX does: it sets XLA_FLAGS (one host device/core).
@@ -22,9 +30,10 @@ from neatq_jax import __version__, _host_devices, experiments  # noqa: F401
 import jax
 
 from neatq_jax import config as C
-from neatq_jax import training
+from neatq_jax import resources, runlock, training
+from neatq_jax.checkpoint import Interrupted
 from neatq_jax.progress import Progress
-from neatq_jax.rundir import RunDir, dumps, write_atomic
+from neatq_jax.rundir import RunDir, claim_default, dumps, write_atomic
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -135,6 +144,7 @@ def _bench(argv: list[str]) -> int:
     return module.main(argv, prog="neatq bench")
 
 
+@runlock.session()  # the run directory's lock lasts as long as the command
 def _train(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise C.ConfigError(f"--seed: must be >= 0, got {args.seed}")
@@ -145,35 +155,53 @@ def _train(args: argparse.Namespace) -> int:
     if args.out is not None and not args.out.strip():
         raise C.ConfigError("--out: empty; give a directory or leave --out out")
     cfg, exp = experiments.load(args.config, args.overrides, args.seed)
-    out = args.out or Path("runs") / (
-        f"{Path(str(args.config)).stem}-{time.strftime('%Y%m%d-%H%M%S')}")
-    run = RunDir.create(out, force=args.force)
+    if args.out:
+        run = RunDir.create(args.out, force=args.force)  # takes the lock
+    else:  # a directory of its own, suffixed if the name is taken
+        out = claim_default(Path("runs") / (
+            f"{Path(str(args.config)).stem}-{time.strftime('%Y%m%d-%H%M%S')}"))
+        run = RunDir.create(out, label="run directory")
     run.write_config(cfg)
     progress = Progress(quiet=args.quiet)
     progress.message(
         f"neatq: task {cfg['task']}, seed {cfg['seed']}, run dir {run.path}"
     )
-    program = exp.program(cfg, run, progress)
-    summary = training.train(program, cfg, run, progress)
+    with _resume_hint(run):
+        program = exp.program(cfg, run, progress)
+        summary = training.train(program, cfg, run, progress)
     return _finish(summary, run, progress)
 
 
-def _resume(args: argparse.Namespace) -> int:
-    """``train --resume RUN_DIR [CONFIG]``: check the config, then continue."""
-    from neatq_jax.checkpoint import CheckpointError, checkpoint_steps  # jax: lazy
+@contextlib.contextmanager
+def _resume_hint(run: RunDir) -> Iterator[None]:
+    """A Ctrl-C outside the loop's own handling (while compiling, or a second
+    one during a save) says how to continue."""
+    try:
+        yield
+    except Interrupted:
+        raise
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(
+            f"interrupted; continue with: neatq train --resume {run.path} (from "
+            "the last checkpoint saved, or from the start if there is none)"
+        ) from None
 
+
+def _resume(args: argparse.Namespace) -> int:
+    """``train --resume RUN_DIR [CONFIG]``: check the config, then continue (a
+    run that stopped before its first checkpoint starts over)."""
     if args.out is not None:
         raise C.ConfigError("--out: not used with --resume (the run dir is RUN_DIR)")
-    run = RunDir.open(args.resume)
-    if not checkpoint_steps(run.path):
-        raise CheckpointError(
-            f"--resume {run.path}: no checkpoint in it; start the run again "
-            "without --resume"
-        )
+    run = RunDir.open(args.resume)  # takes the lock
     saved, _ = experiments.load(run.file("config.toml"))
     cfg, exp = experiments.load(
         args.config or run.file("config.toml"), args.overrides, args.seed
     )
+    if cfg["task"] != saved["task"]:
+        raise C.ConfigError(
+            f"--resume {run.path}: it holds a {saved['task']} run, this config is "
+            f"for {cfg['task']}; a resume cannot change the task (start a new run, "
+            "with --force to replace this one)")
     changed = C.diff_keys(saved, cfg)
     if changed and not args.force:
         raise C.ConfigError(
@@ -184,9 +212,10 @@ def _resume(args: argparse.Namespace) -> int:
     progress.message(
         f"neatq: task {cfg['task']}, seed {cfg['seed']}, resuming run dir {run.path}"
     )
-    program = exp.program(cfg, run, progress)
-    summary = training.train(program, cfg, run, progress, resume=True,
-                             force=args.force)
+    with _resume_hint(run):
+        program = exp.program(cfg, run, progress)
+        summary = training.train(program, cfg, run, progress, resume=True,
+                                 force=args.force)
     return _finish(summary, run, progress)
 
 
@@ -199,19 +228,25 @@ def _finish(summary: dict, run: RunDir, progress: Progress) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    """``neatq evaluate RUN_DIR``: reads the run (shared lock: a live run is
+    refused), writes nothing but ``--out FILE``."""
     path = Path(args.run_dir)
     if not (path / "config.toml").is_file():
         raise C.ConfigError(f"{path}: not a run directory (no config.toml)")
     if args.perturb is not None and args.perturb < 1:
         raise C.ConfigError(f"--perturb: must be >= 1, got {args.perturb}")
-    run = RunDir(path)
-    cfg, exp = experiments.load(run.file("config.toml"))
-    if args.perturb is not None and not exp.neatq:
-        raise C.ConfigError(f"--perturb: only for NEAT+Q runs, not {cfg['task']}")
-    result = exp.evaluate(run, cfg, args.perturb or 100)
+    with runlock.reading(path, "evaluate"):
+        run = RunDir(path)
+        with resources.without_memory_check():  # judged here, maybe trained bigger
+            cfg, exp = experiments.load(run.file("config.toml"))
+        if args.perturb is not None and not exp.neatq:
+            raise C.ConfigError(f"--perturb: only for NEAT+Q runs, not {cfg['task']}")
+        if args.perturb is not None:
+            resources.check_perturb(cfg["neat"]["n_max"], args.perturb)
+        result = exp.evaluate(run, cfg, args.perturb or 100)
     print(dumps(result))
     if args.out:
-        write_atomic(Path(args.out), (dumps(result) + "\n").encode())
+        write_atomic(Path(args.out).absolute(), (dumps(result) + "\n").encode())
     return 0
 
 
@@ -222,7 +257,8 @@ def _config(args: argparse.Namespace) -> int:
             first = path.read_text().splitlines()[:1]
             print(f"{name:28s} {first[0].lstrip('# ') if first else ''}")
         return 0
-    cfg, exp = experiments.load(args.name)
+    with resources.without_memory_check():  # printed, not run
+        cfg, exp = experiments.load(args.name)
     print(C.to_documented_toml(cfg, exp.schema), end="")
     return 0
 
@@ -233,8 +269,10 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = parser.parse_known_args(argv)
     if extra and args.command != "bench":
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    # orbax logs failures as multi-line tracebacks; neatq reports them in one line.
-    logging.getLogger("absl").setLevel(logging.CRITICAL)
+    # orbax logs failures as multi-line tracebacks, asyncio its unretrieved
+    # futures; neatq reports every failure in one line.
+    for name in ("absl", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
     try:
         if args.command == "train":
             return _train(args)
@@ -248,11 +286,33 @@ def main(argv: list[str] | None = None) -> int:
             print(name)
         return 0
     except C.ConfigError as err:
-        print(f"neatq: error: {err}", file=sys.stderr)
+        _settle()
+        print(f"neatq: error: {_one_line(err)}", file=sys.stderr, flush=True)
         return 2
     except KeyboardInterrupt as err:  # checkpoint.Interrupted is one, too
-        print(f"neatq: {str(err) or 'interrupted'}", file=sys.stderr)
+        _settle()
+        print(f"neatq: {_one_line(err) or 'interrupted'}", file=sys.stderr,
+              flush=True)
         return getattr(err, "exit_code", 130)
+
+
+def _one_line(err: BaseException) -> str:
+    """An error's message on one line."""
+    return " ".join(str(err).split())
+
+
+def _settle() -> None:
+    """Finalise what a failed save or restore left behind (orbax's coroutines and
+    futures) while their complaints are silenced, so that the one-line error is
+    the last thing on stderr."""
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _info: None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            gc.collect()
+    finally:
+        sys.unraisablehook = hook
 
 
 def enable_compilation_cache() -> str | None:
@@ -284,9 +344,23 @@ def enable_compilation_cache() -> str | None:
 
 
 def console_main() -> None:
-    """The ``neatq`` console script: :func:`main` with the compilation cache on."""
+    """The ``neatq`` console script: :func:`main` with the compilation cache on.
+
+    After a failure's one line (exit 2, 130 or 143), stderr is closed to the
+    interpreter's shutdown: orbax's and asyncio's background threads may still
+    complain as they are torn down, and that is noise, not news.
+    """
+    # A compilation-cache entry that cannot be written (a full disk) or read
+    # just means compiling again; JAX warns about each.
+    warnings.filterwarnings("ignore", message=".*persistent compilation cache",
+                            category=UserWarning)
     enable_compilation_cache()
-    sys.exit(main())
+    code = main()
+    if code:
+        sys.stderr.flush()
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+    sys.exit(code)
 
 
 if __name__ == "__main__":

@@ -257,6 +257,10 @@ def resolve(raw: Mapping[str, Any], schema: Schema) -> Config:
                 sub: fields[sub].coerce(f"{key}.{sub}", v) for sub, v in value.items()
             }
         else:
+            if key in sections:
+                example = next(iter(sections[key]), "key")
+                raise ConfigError(f"{key}: is the section [{key}], not a value; set "
+                                  f"its keys one by one, e.g. {key}.{example}=...")
             if key not in top:
                 hint = did_you_mean(key, list(top) + list(sections))
                 raise ConfigError(f"unknown top-level key {key!r}{hint}")

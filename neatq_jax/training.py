@@ -164,10 +164,15 @@ def _save(ckpt: Checkpointer, clock: Clock, program: Program, step: int, state: 
 def _begin(ckpt: Checkpointer, clock: Clock, program: Program, state: Any, *,
            resume: bool, force: bool, progress: Progress) -> tuple[int, Any]:
     """Restore the latest checkpoint (``resume``) or save ``state`` as step 0."""
+    if resume and ckpt.unstarted():
+        progress.message("neatq: no checkpoint yet (the run stopped before its "
+                         "first): starting it over")
+        resume = False
     if not resume:
         _save(ckpt, clock, program, 0, state, force=True)
         return 0, state
-    restored = ckpt.resume(state, force=force)
+    restored = ckpt.resume(state, force=force, last_step=program.total,
+                           unit=program.unit)
     clock.prior_wall = restored.metadata["wall_time_s"]
     clock.prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
     progress.message(f"neatq: resuming from checkpoint {restored.step} "

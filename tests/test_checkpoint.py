@@ -466,13 +466,16 @@ def test_forced_resume_that_changes_array_sizes_is_refused(
 
 
 def test_resume_without_checkpoint_is_one_line_exit_2(tmp_path, capsys, reference):
-    """No checkpoint, or no run dir at all: one line, exit 2."""
+    """Metrics but no checkpoint (they were deleted), or no run dir at all: one
+    line, exit 2. (A run with no metrics yet starts over: tests/faults.)"""
     run = tmp_path / "run"
     run.mkdir()
-    shutil.copy(reference / "config.toml", run / "config.toml")
+    for name in ("config.toml", "metrics.jsonl"):
+        shutil.copy(reference / name, run / name)
     code, err = _resume(run, capsys)
     assert code == 2 and err.count("\n") == 1, err
     assert err.startswith("neatq: error: ") and "no checkpoint" in err, err
+    assert "--force" in err, err
     code, err = _resume(tmp_path, capsys)  # not a run dir at all
     assert code == 2 and err.count("\n") == 1 and "no config.toml" in err, err
 

@@ -127,11 +127,15 @@ def stats_of(data: dict[str, Any], n_obs: int) -> observe.ObsStats:
         stats = observe.ObsStats(
             np.float32(saved["count"]), np.asarray(saved["mean"], np.float32),
             np.asarray(saved["m2"], np.float32))
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise C.ConfigError("solution.json: malformed observation_stats") from None
     if stats.mean.shape != (n_obs,) or stats.m2.shape != (n_obs,):
         raise C.ConfigError(f"solution.json: observation_stats are not for "
                             f"{n_obs} observation entries")
+    values = np.concatenate([[stats.count], stats.mean, stats.m2])
+    if not np.isfinite(values).all() or stats.count < 0 or (stats.m2 < 0).any():
+        raise C.ConfigError("solution.json: observation_stats hold negative, NaN "
+                            "or infinite values")
     return stats
 
 

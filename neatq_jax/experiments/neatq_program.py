@@ -34,6 +34,7 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
+from neatq_jax import resources
 from neatq_jax.devices import call_placed, on_default_device
 from neatq_jax.experiments import artefacts, sections
 from neatq_jax.experiments.artefacts import _frozen, _rollouts
@@ -94,7 +95,9 @@ _merge_stats = jax.jit(observe.merge)
 
 @jax.jit
 def _write_back(genome: G.Genome, w: jax.Array) -> G.Genome:
-    """One genome with dense weights written into its enabled genes, capped."""
+    """One genome with dense weights written into its enabled genes: the exact
+    learned weights (finite, not capped), so the saved network is the one that
+    played."""
     return G.write_back_weights(genome, w)
 
 
@@ -228,7 +231,8 @@ class NeatQProgram:
         record = self._record(gen, res, test, play_s, neat_state)
         if solution is not None:
             return dict(state, solution=solution), record
-        pop = _inherit(pop, res.weights, self.engine.lamarckian)
+        pop = _inherit(pop, res.weights, self.engine.lamarckian,
+                       self.neat.weight_cap)
         neat_state, metrics = G.tell(neat_state._replace(population=pop),
                                      res.fitness, None, self.neat)
         state["neat"] = neat_state
@@ -392,6 +396,7 @@ class NeatQExperiment:
         setup, neat = self.setup(cfg)
         spec = base.episode_spec(setup.task, setup.params)
         sections.validate_engine(cfg, neat.pop_size, spec.has_success)
+        resources.check_neatq(cfg, neat, spec, engine_config(cfg))
         bounds = (len(setup.scaling.low), len(setup.scaling.high))
         if setup.scaling.mode == "clip" and bounds != (spec.n_obs, spec.n_obs):
             raise C.ConfigError(

@@ -15,6 +15,7 @@ except :data:`WALL_TIME_FIELDS`.
 from __future__ import annotations
 
 import functools
+import math
 import time
 from typing import Any
 
@@ -24,6 +25,7 @@ import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import qtable as Q
+from neatq_jax import resources
 from neatq_jax.devices import call_placed
 from neatq_jax.experiments.sections import checkpoint_section, top_fields
 from neatq_jax.physics import pendulum as phys
@@ -79,7 +81,8 @@ SCHEMA = {
 
 
 def validate_pendulum(cfg: C.Config) -> None:
-    """The torque must be below m g L d (so the pendulum must swing up)."""
+    """The torque must be below m g L d (so the pendulum must swing up), and
+    Δt = Tp/36 must give a usable number of steps per episode."""
     p = cfg["pendulum"]
     hold = p["mass"] * p["gravity"] * p["length"] * p["com_fraction"]
     if p["max_torque"] >= hold:
@@ -87,18 +90,19 @@ def validate_pendulum(cfg: C.Config) -> None:
             f"pendulum.max_torque: must be below m·g·L·d = {hold:.4g} N m so the "
             f"pendulum has to swing up, got {p['max_torque']}"
         )
+    try:
+        dt = phys.decision_dt(phys.PendulumParams(**p))
+        steps = task.EnvParams.episode_seconds / dt - 1.0
+    except (ZeroDivisionError, OverflowError):
+        dt, steps = 0.0, math.inf
+    resources.episode_steps(f"pendulum: Δt = Tp/36 = {dt:.3g} s (from length, "
+                            "com_fraction and gravity)", steps)
 
 
 def validate(cfg: C.Config) -> None:
-    """The pendulum, and sizes that fit a machine (learners, episodes)."""
+    """The pendulum, and sizes that fit the machine (learners, episodes, chunk)."""
     validate_pendulum(cfg)
-    q = cfg["qlearning"]
-    if q["num_learners"] > MAX_LEARNERS:
-        raise C.ConfigError(f"qlearning.num_learners: at most {MAX_LEARNERS}, got "
-                            f"{q['num_learners']}")
-    if q["episodes"] > MAX_EPISODES:
-        raise C.ConfigError(f"qlearning.episodes: at most {MAX_EPISODES:.0e}, got "
-                            f"{q['episodes']}")
+    resources.check_qtable(cfg["qlearning"], env_params(cfg).max_steps, Q.TABLE_SIZE)
 
 
 def env_params(cfg: C.Config) -> task.EnvParams:
@@ -189,8 +193,6 @@ def _write_trajectory(run: RunDir, rollouts: Q.Rollout, dt: float) -> None:
 
 
 WALL_TIME_FIELDS = ("wall_time_s", "compile_time_s", "env_steps_per_s")
-# A larger table set or run is a typo, not a plan (see validate_sizes).
-MAX_LEARNERS, MAX_EPISODES = 4096, 10**10
 
 
 class QTableProgram:
@@ -325,18 +327,24 @@ def evaluate(run: RunDir, cfg: C.Config, perturb: int) -> dict[str, Any]:
 
 
 def _load_npy(run: RunDir, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
-    """A saved array of the expected shape and dtype, or a one-line error."""
+    """A saved array of the expected shape and dtype (and finite, if float), or a
+    one-line error. The header is checked before the data is read, so a file
+    claiming a huge shape costs nothing."""
     path = run.file(name)
     try:
-        array = np.load(path, allow_pickle=False)
+        mapped = np.load(path, mmap_mode="r", allow_pickle=False)
     except FileNotFoundError:
         raise C.ConfigError(f"{run.path}: no {name}; did the run finish?") from None
-    except (OSError, ValueError, EOFError) as err:
+    except (OSError, ValueError, EOFError, MemoryError) as err:
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise C.ConfigError(f"{path}: unreadable ({reason})") from None
-    if array.shape != shape or array.dtype != dtype:
-        raise C.ConfigError(f"{path}: holds {array.dtype} {list(array.shape)}, "
+    if mapped.shape != shape or mapped.dtype != dtype:
+        raise C.ConfigError(f"{path}: holds {mapped.dtype} {list(mapped.shape)}, "
                             f"expected {np.dtype(dtype)} {list(shape)}")
+    array = np.array(mapped)
+    if array.dtype.kind == "f" and not np.isfinite(array).all():
+        raise C.ConfigError(f"{path}: holds NaN or infinite values; a run never "
+                            "writes those")
     return array
 
 

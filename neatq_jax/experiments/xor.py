@@ -26,6 +26,7 @@ import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import genome as G
+from neatq_jax import resources
 from neatq_jax.experiments.sections import (
     checkpoint_section,
     neat_params,
@@ -51,10 +52,11 @@ SCHEMA = {
 
 
 def validate(cfg: C.Config) -> None:
-    """Cross-field checks of the ``[neat]`` sizes and probabilities."""
-    params(cfg)
-    if cfg["neat"]["pop_size"] > 1_000_000:
-        raise C.ConfigError("neat.pop_size: at most 1,000,000")
+    """Cross-field checks of the ``[neat]`` sizes and probabilities, and sizes
+    that fit the machine."""
+    resources.bounded("xor.generations", cfg["xor"]["generations"],
+                      resources.MAX_GENERATIONS, "the run")
+    resources.check_xor(params(cfg))
 
 
 def params(cfg: C.Config) -> G.NeatParams:
@@ -229,10 +231,10 @@ def evaluate(run: RunDir, cfg: C.Config, perturb: int) -> dict[str, Any]:
     del perturb
     p = params(cfg)
     pop = G.stack([genome_of(read_network(run), p, run)])
-    fitness, solved = jax.device_get(xor_fitness(pop, p))
+    fitness, solved = jax.device_get(_fitness(pop, p))
     return {
         "task": "xor",
         "solved": bool(solved[0]),
         "fitness": float(fitness[0]),
-        "outputs": [float(o) for o in np.asarray(xor_outputs(pop, p))[0]],
+        "outputs": [float(o) for o in np.asarray(_outputs(pop, p))[0]],
     }

@@ -21,6 +21,7 @@ from neatq_jax.genome.layout import (
     KIND_INPUT,
     KIND_OUTPUT,
     Genome,
+    fixed_nodes,
     make_genome,
 )
 from neatq_jax.genome.params import NeatParams
@@ -69,42 +70,64 @@ def genome_to_json(genome: Genome, names: dict[int, str] | None = None
     return {"nodes": nodes, "genes": genes}
 
 
+_ID_LIMIT = 2**31 - 1  # ids and innovations are int32 (INNOV_UNUSED marks none)
+_F32_MAX = float(np.finfo(np.float32).max)
+_KIND_TEXT = {int: "an integer", float: "a finite float32 number",
+              bool: "true or false"}
+
+
 def _field(item: Any, key: str, kind: type, where: str) -> Any:
-    """``item[key]``, checked to be a ``kind``."""
+    """``item[key]``, checked to be a ``kind`` (ints: in [0, 2³¹ − 1); floats:
+    finite float32)."""
     if not isinstance(item, dict) or key not in item:
         raise GenomeError(f"{where}: missing {key!r}")
     value = item[key]
     ok = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
     if kind is float:
         ok = isinstance(value, int | float) and not isinstance(value, bool)
-        ok = ok and math.isfinite(value)
+        ok = ok and math.isfinite(value) and abs(value) <= _F32_MAX
     if not ok:
-        raise GenomeError(f"{where}: {key!r} must be {kind.__name__}, got {value!r}")
+        raise GenomeError(f"{where}: {key!r} must be {_KIND_TEXT[kind]}, got "
+                          f"{value!r}")
+    if kind is int and not 0 <= value < _ID_LIMIT:
+        raise GenomeError(f"{where}: {key!r} must be in [0, {_ID_LIMIT}), got "
+                          f"{value!r}")
     return value
 
 
-def genome_from_json(data: Any, params: NeatParams) -> Genome:
-    """Inverse of :func:`genome_to_json`; malformed data raises GenomeError."""
-    if not isinstance(data, dict):
-        raise GenomeError("not a JSON object")
-    nodes, genes = data.get("nodes"), data.get("genes")
-    if not isinstance(nodes, list) or not isinstance(genes, list):
-        raise GenomeError("needs lists 'nodes' and 'genes'")
-    kinds = {}
+def _node_kinds(nodes: list[Any], params: NeatParams) -> dict[int, int]:
+    """Node id → kind of a genome's node list, checked against the task's fixed
+    nodes (inputs, bias, outputs are ids 0..n_fixed − 1, in that order)."""
+    fixed_ids, fixed_kinds = fixed_nodes(params)
+    expected = {int(i): int(k) for i, k in zip(fixed_ids[: params.n_fixed],
+                                                 fixed_kinds[: params.n_fixed],
+                                                 strict=True)}
+    kinds: dict[int, int] = {}
     for i, node in enumerate(nodes):
-        kinds[_field(node, "id", int, f"nodes[{i}]")] = _field(
-            node, "kind", int, f"nodes[{i}]")
-    fixed = params.n_fixed
-    missing = [i for i in range(fixed) if i not in kinds]
+        where = f"nodes[{i}]"
+        ident, kind = _field(node, "id", int, where), _field(node, "kind", int, where)
+        if kind not in KIND_NAMES:
+            names = ", ".join(f"{k} {v}" for k, v in sorted(KIND_NAMES.items()))
+            raise GenomeError(f"{where}: kind {kind} is none of {names}")
+        if ident in kinds:
+            raise GenomeError(f"{where}: node {ident} is listed twice")
+        want = expected.get(ident, KIND_HIDDEN)
+        if kind != want:
+            raise GenomeError(
+                f"{where}: node {ident} is {KIND_NAMES[kind]}, but for this task it "
+                f"must be {KIND_NAMES[want]} (inputs, bias and outputs are ids "
+                f"0..{params.n_fixed - 1})")
+        kinds[ident] = kind
+    missing = [i for i in range(params.n_fixed) if i not in kinds]
     if missing:
         raise GenomeError(f"lacks fixed node {missing[0]} (inputs, bias and outputs "
-                          f"are ids 0..{fixed - 1} for this task)")
-    hidden = [i for i, k in kinds.items() if k == KIND_HIDDEN]
-    if fixed + len(hidden) > params.n_max:
-        raise GenomeError(f"{len(hidden)} hidden nodes do not fit n_max = "
-                          f"{params.n_max}")
-    if len(genes) > params.c_max:
-        raise GenomeError(f"{len(genes)} genes do not fit c_max = {params.c_max}")
+                          f"are ids 0..{params.n_fixed - 1} for this task)")
+    return kinds
+
+
+def _gene_rows(genes: list[Any], kinds: dict[int, int]
+               ) -> list[tuple[int, int, int, float, bool]]:
+    """(innovation, from, to, weight, enabled) of each gene, checked."""
     rows = []
     for i, g in enumerate(genes):
         where = f"genes[{i}]"
@@ -117,4 +140,21 @@ def genome_from_json(data: Any, params: NeatParams) -> Genome:
                      _field(g, "enabled", bool, where)))
     if len({r[0] for r in rows}) != len(rows):
         raise GenomeError("two genes share an innovation number")
-    return make_genome(params, hidden, rows)  # slot order, as written
+    return rows
+
+
+def genome_from_json(data: Any, params: NeatParams) -> Genome:
+    """Inverse of :func:`genome_to_json`; malformed data raises GenomeError."""
+    if not isinstance(data, dict):
+        raise GenomeError("not a JSON object")
+    nodes, genes = data.get("nodes"), data.get("genes")
+    if not isinstance(nodes, list) or not isinstance(genes, list):
+        raise GenomeError("needs lists 'nodes' and 'genes'")
+    kinds = _node_kinds(nodes, params)
+    hidden = [i for i, k in kinds.items() if k == KIND_HIDDEN]
+    if params.n_fixed + len(hidden) > params.n_max:
+        raise GenomeError(f"{len(hidden)} hidden nodes do not fit n_max = "
+                          f"{params.n_max}")
+    if len(genes) > params.c_max:
+        raise GenomeError(f"{len(genes)} genes do not fit c_max = {params.c_max}")
+    return make_genome(params, hidden, _gene_rows(genes, kinds))  # sorts genes

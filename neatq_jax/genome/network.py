@@ -35,10 +35,18 @@ def dense_weights(genome: Genome) -> jax.Array:
     return jnp.zeros((n, n), w.dtype).at[genome.conn_src, genome.conn_dst].add(w)
 
 
-def write_back_weights(genome: Genome, w: jax.Array) -> Genome:
-    """Copy `W[from, to]` into enabled genes' weights; disabled genes keep theirs."""
+def write_back_weights(genome: Genome, w: jax.Array,
+                       cap: float | jax.Array | None = None) -> Genome:
+    """Copy `W[from, to]` into enabled genes' weights; disabled genes keep theirs.
+
+    With ``cap`` the copied weights are clipped to ±cap, as mutation clips
+    (``NeatParams.weight_cap``): Lamarckian inheritance passes it.
+    """
     live = genome.conn_enabled & genome.conn_used
     learned = w[genome.conn_src, genome.conn_dst].astype(genome.conn_weight.dtype)
+    if cap is not None:
+        cap = jnp.asarray(cap, learned.dtype)
+        learned = jnp.clip(learned, -cap, cap)
     return genome._replace(conn_weight=jnp.where(live, learned, genome.conn_weight))
 
 

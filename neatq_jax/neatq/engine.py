@@ -531,13 +531,17 @@ def run_generation(pop: Population, key: jax.Array, hp: Hyper, task: Any,
     return merge_groups(res, cfg.fitness)
 
 
-def apply_learned_weights(pop: Population, weights: jax.Array) -> Population:
-    """Write dense ``weights [P, N, N]`` into the genomes' enabled genes."""
-    return jax.vmap(net.write_back_weights)(pop, weights)
+def apply_learned_weights(pop: Population, weights: jax.Array,
+                          cap: float | jax.Array | None = None) -> Population:
+    """Write dense ``weights [P, N, N]`` into the genomes' enabled genes,
+    clipped to ±``cap`` if given."""
+    return jax.vmap(net.write_back_weights, (0, 0, None))(pop, weights, cap)
 
 
-def inherit(pop: Population, weights: jax.Array, lamarckian: bool) -> Population:
+def inherit(pop: Population, weights: jax.Array, lamarckian: bool,
+            cap: float | jax.Array | None = None) -> Population:
     """The genomes NEAT reproduces from: Lamarckian writes the learned ``weights
-    [P, N, N]`` back (capped at ±weight_cap by the caller's clip), Darwinian keeps
-    the evolved ones (learning only shaped this generation's fitness)."""
-    return apply_learned_weights(pop, weights) if lamarckian else pop
+    [P, N, N]`` back, clipped to ±``cap`` (``NeatParams.weight_cap``, as mutation
+    clips; the weights used within the generation are not capped), Darwinian
+    keeps the evolved ones (learning only shaped this generation's fitness)."""
+    return apply_learned_weights(pop, weights, cap) if lamarckian else pop
