@@ -11,8 +11,10 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from faults._common import assert_clean, neatq, records, summary
-from neatq_jax.rundir import checkpoint_steps
+from faults._common import BIG_STEPS, assert_clean, neatq, records, summary
+from neatq_jax import experiments
+from neatq_jax import genome as G
+from neatq_jax.rundir import RunDir, checkpoint_steps
 
 CAP = 8.0  # NeatParams.weight_cap, the toy config's
 
@@ -46,13 +48,26 @@ def test_poisoned_states_and_rewards_end_episodes_and_are_counted(toy_run):
     assert_nothing_nonfinite_saved(toy_run)
 
 
-def test_lamarckian_write_back_is_capped_at_the_weight_cap(toy_run):
-    """The learned weights pass ±8 (the best network keeps them exactly), the
-    genomes NEAT reproduces from are clipped to ±8, as mutation clips."""
+def test_lamarckian_write_back_is_capped_at_the_weight_cap(monkeypatch, toy_config,
+                                                          toy_run):
+    """The genomes NEAT reproduces from (what ``tell`` gets) are clipped to ±8,
+    as mutation clips, though the learned weights passed ±8 (the best network
+    keeps them exactly); so are the saved genomes."""
+    cfg, exp = experiments.load(toy_config, list(BIG_STEPS[1::2]))
+    program = exp.program(cfg, RunDir(toy_run))
+    parents = {}
+
+    def tell(state, fitness, key, params):
+        parents["weights"] = np.asarray(state.population.conn_weight)
+        return real_tell(state, fitness, key, params)
+
+    real_tell = G.tell
+    monkeypatch.setattr(G, "tell", tell)
+    state, _ = program.run_step(program.initial_state(), 1)
+    assert np.abs(parents["weights"]).max() <= CAP
+    assert np.abs(np.asarray(state["best"]["genome"].conn_weight)).max() > CAP
     _, last = list(_saved_states(toy_run))[-1]
-    population = last["neat.population.conn_weight"]
-    assert np.abs(population).max() <= CAP
-    assert np.abs(last["best.genome.conn_weight"]).max() > CAP
+    assert np.abs(last["neat.population.conn_weight"]).max() <= CAP
 
 
 def test_overflowing_weights_end_every_episode_and_are_never_saved(
