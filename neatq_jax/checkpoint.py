@@ -533,10 +533,11 @@ class Checkpointer:
         :meth:`~neatq_jax.rundir.RunDir.unstarted`)."""
         if not self.run.unstarted():
             return False
-        self._remove_tmp()
-        path = self.run.file("config.toml")
-        if not path.is_file() or path.read_text() != self.config_text:
-            write_atomic(path, self.config_text.encode())
+        if jax.process_index() == 0:  # one process of a multi-process run tidies
+            self._remove_tmp()
+            path = self.run.file("config.toml")
+            if not path.is_file() or path.read_text() != self.config_text:
+                write_atomic(path, self.config_text.encode())
         return True
 
     def resume(self, template: PyTree, *, force: bool = False,

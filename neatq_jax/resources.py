@@ -14,8 +14,8 @@ of one NEAT+Q generation (:data:`MAX_GENERATION_STEPS`), tabular episodes
 (the NEAT+Q generation, NEAT's ``tell``, a tabular chunk) plus a fixed
 :data:`OVERHEAD` for JAX itself, for the commands that train (``evaluate`` and
 ``config`` skip it, :func:`without_memory_check`). The estimates count each
-large array with the copies XLA keeps of it and are meant to err high (2-4×
-the ``memory_analysis`` of the compiled programs where that was measured).
+large array with the copies XLA keeps of it and are meant to err high
+(1.4-3.5× the ``memory_analysis`` of the compiled programs where measured).
 A run whose estimate exceeds ``NEATQ_MEMORY_FRACTION`` (default 0.75) of the
 machine's memory (physical, or the cgroup limit if lower; an accelerator's own
 memory when JAX runs on one) is refused, naming the knobs to lower. Set
