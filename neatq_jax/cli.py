@@ -346,9 +346,12 @@ def enable_compilation_cache() -> str | None:
 def console_main() -> None:
     """The ``neatq`` console script: :func:`main` with the compilation cache on.
 
-    After a failure's one line (exit 2, 130 or 143), stderr is closed to the
-    interpreter's shutdown: orbax's and asyncio's background threads may still
-    complain as they are torn down, and that is noise, not news.
+    After a failure's one line (exit 2, 130 or 143) the process ends at once,
+    without the interpreter's teardown: a compile or a save that the failure
+    abandoned may still run in a background thread, and tearing the interpreter
+    down around it prints orbax's and asyncio's complaints or crashes (SIGSEGV
+    after a Ctrl-C while compiling). Everything the run wrote is on disk by then
+    (atomic renames, fsync), and the kernel drops the run directory's lock.
     """
     # A compilation-cache entry that cannot be written (a full disk) or read
     # just means compiling again; JAX warns about each.
@@ -357,9 +360,9 @@ def console_main() -> None:
     enable_compilation_cache()
     code = main()
     if code:
+        sys.stdout.flush()
         sys.stderr.flush()
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, 2)
+        os._exit(code)
     sys.exit(code)
 
 

@@ -205,7 +205,8 @@ def qtable_bytes(learners: int, chunk: int, max_steps: int, table_size: int,
 
 def check_neat_sizes(section: dict[str, Any]) -> None:
     """The population size of a ``[neat]`` section."""
-    bounded("neat.pop_size", section["pop_size"], MAX_POP_SIZE, "the population")
+    bounded("neat.pop_size", section["pop_size"], MAX_POP_SIZE,
+            "the population size")
 
 
 def check_neatq(cfg: C.Config, neat: Any, spec: Any, engine: Any) -> None:
@@ -213,12 +214,15 @@ def check_neatq(cfg: C.Config, neat: Any, spec: Any, engine: Any) -> None:
     q = cfg["neatq"]
     check_neat_sizes(cfg["neat"])
     episode_steps("the task's episode length", spec.max_steps)
-    bounded("neatq.generations", q["generations"], MAX_GENERATIONS, "the run")
+    bounded("neatq.generations", q["generations"], MAX_GENERATIONS,
+            "the number of generations")
     greedy = q["greedy_episodes"] if engine.success == "greedy" else 0
     slots = neat.pop_size * (q["episodes_per_individual"] + greedy) * spec.max_steps
     if slots > MAX_GENERATION_STEPS:
+        key = "neatq.episodes_per_individual" + (" + greedy_episodes" if greedy
+                                                  else "")
         raise C.ConfigError(
-            f"neatq.episodes_per_individual: {neat.pop_size:,} individuals × "
+            f"{key}: {neat.pop_size:,} individuals × "
             f"{q['episodes_per_individual'] + greedy:,} episodes × "
             f"{spec.max_steps:,} steps is up to {slots:,} steps per generation; "
             f"at most {MAX_GENERATION_STEPS:,} (lower neatq.episodes_per_individual,"
@@ -232,7 +236,7 @@ def check_neatq(cfg: C.Config, neat: Any, spec: Any, engine: Any) -> None:
 
 def check_xor(neat: Any) -> None:
     """Memory of NEAT on XOR: ``tell`` and the four patterns' relaxations."""
-    bounded("neat.pop_size", neat.pop_size, MAX_POP_SIZE, "the population")
+    bounded("neat.pop_size", neat.pop_size, MAX_POP_SIZE, "the population size")
     need = neat_bytes(neat) + 2 * neat.pop_size * 4 * neat.n_max * neat.n_max * F32
     check_memory(need, "a generation of this config",
                  "neat.pop_size, neat.n_max, neat.c_max or neat.s_max")

@@ -55,7 +55,7 @@ def validate(cfg: C.Config) -> None:
     """Cross-field checks of the ``[neat]`` sizes and probabilities, and sizes
     that fit the machine."""
     resources.bounded("xor.generations", cfg["xor"]["generations"],
-                      resources.MAX_GENERATIONS, "the run")
+                      resources.MAX_GENERATIONS, "the number of generations")
     resources.check_xor(params(cfg))
 
 

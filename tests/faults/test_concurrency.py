@@ -15,6 +15,8 @@ from faults._common import (
     NOISE,
     QTABLE_TINY,
     SMOKE_QTABLE,
+    SMOKE_XOR,
+    Outcome,
     assert_clean,
     assert_one_line,
     assert_same_run,
@@ -68,8 +70,33 @@ def double_ctrl_c(tmp_path_factory):
         proc.kill()
 
 
+@pytest.fixture(scope="module")
+def compiling_ctrl_c(tmp_path_factory):
+    """A run that gets SIGINT while it compiles (before checkpoint 0; no
+    compilation cache), started when the module starts."""
+    run = tmp_path_factory.mktemp("compiling") / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "neatq_jax.cli", "train", str(SMOKE_XOR), "--out",
+         str(run), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        text=True, env={**os.environ, "NEATQ_CACHE_DIR": ""})
+
+    def signal_it():
+        try:
+            _wait_for(run / "config.toml", proc)
+        except AssertionError:
+            return
+        time.sleep(0.5)  # into XorProgram.initial_state's compiles
+        proc.send_signal(signal.SIGINT)
+
+    thread = threading.Thread(target=signal_it)
+    thread.start()
+    yield run, proc, thread
+    if proc.poll() is None:
+        proc.kill()
+
+
 def test_a_second_writer_is_refused_and_a_killed_run_never_blocks(
-        tmp_path, capfd, double_ctrl_c, qtable_run):
+        tmp_path, capfd, double_ctrl_c, compiling_ctrl_c, qtable_run):
     run = tmp_path / "run"
     proc = _start("train", *LIVE, "--out", run)
     try:
@@ -119,3 +146,17 @@ def test_a_second_ctrl_c_during_a_save_is_one_line(double_ctrl_c):
     assert last.startswith("neatq: ") and f"--resume {run}" in last, err
     assert not NOISE.search(err), err
     assert runlock.live_pid(run) is None
+
+
+def test_ctrl_c_while_compiling_exits_130_and_resumes(capfd, compiling_ctrl_c,
+                                                      xor_run):
+    """Exit 130 (not a crash in the interpreter's teardown around the abandoned
+    compile), one line naming --resume, which then starts the run over."""
+    run, proc, thread = compiling_ctrl_c
+    _, err = proc.communicate(timeout=120)
+    thread.join()
+    assert_one_line(Outcome(proc.returncode, "", err), "interrupted",
+                    f"--resume {run}", code=130)
+    assert not (run / "checkpoints" / "0").exists()  # it was stopped before it
+    assert_clean(neatq(capfd, "train", "--resume", run, "--quiet"))
+    assert_same_run(run, xor_run)
