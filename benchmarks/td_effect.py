@@ -56,7 +56,8 @@ def effect(config: str, overrides: list[str], episodes: int, seed: int) -> dict:
     return {"dw_median": float(np.median(moved)), "dw_max": float(moved.max()),
             "before": float(frozen["before"].mean()),
             "after": float(frozen["after"].mean()),
-            "better": float(np.mean(diff > 1e-6)), "worse": float(np.mean(diff < -1e-6)),
+            "better": float(np.mean(diff > 1e-6)),
+            "worse": float(np.mean(diff < -1e-6)),
             "learning_return": float(np.mean(res.mean_return))}
 
 

@@ -32,12 +32,8 @@ from neatq_jax import __version__, _host_devices, experiments  # noqa: F401
 import jax
 
 from neatq_jax import config as C
-<<<<<<< HEAD
-from neatq_jax import distributed, training
-=======
-from neatq_jax import resources, runlock, training
+from neatq_jax import distributed, resources, runlock, training
 from neatq_jax.checkpoint import Interrupted
->>>>>>> safety
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir, claim_default, dumps, write_atomic
 
@@ -220,10 +216,11 @@ def _train(args: argparse.Namespace) -> int:
                      f"{'resuming ' if args.resume else ''}run dir {run.path}"
                      + (f", {jax.process_count()} processes"
                         if distributed.multi() else ""))
-    program = exp.program(cfg, run, progress)
-    summary = training.train(program, cfg, run, progress,
-                             resume=args.resume is not None, force=args.force,
-                             hooks=_hooks(run, progress, not args.no_report))
+    with _resume_hint(run):
+        program = exp.program(cfg, run, progress)
+        summary = training.train(program, cfg, run, progress,
+                                 resume=args.resume is not None, force=args.force,
+                                 hooks=_hooks(run, progress, not args.no_report))
     return _finish(summary, run, progress) if primary else 0
 
 
@@ -237,42 +234,11 @@ def _prepare_new(args: argparse.Namespace) -> tuple[C.Config, Any, RunDir]:
             f"{Path(str(args.config)).stem}-{time.strftime('%Y%m%d-%H%M%S')}"))
         run = RunDir.create(out, label="run directory")
     run.write_config(cfg)
-<<<<<<< HEAD
     return cfg, exp, run
 
 
 def _prepare_resume(args: argparse.Namespace) -> tuple[C.Config, Any, RunDir]:
-    """``train --resume RUN_DIR [CONFIG]``: the checked config and its run dir."""
-    from neatq_jax.checkpoint import CheckpointError, checkpoint_steps  # jax: lazy
-=======
-    progress = Progress(quiet=args.quiet)
-    progress.message(
-        f"neatq: task {cfg['task']}, seed {cfg['seed']}, run dir {run.path}"
-    )
-    with _resume_hint(run):
-        program = exp.program(cfg, run, progress)
-        summary = training.train(program, cfg, run, progress)
-    return _finish(summary, run, progress)
-
-
-@contextlib.contextmanager
-def _resume_hint(run: RunDir) -> Iterator[None]:
-    """A Ctrl-C outside the loop's own handling (while compiling, or a second
-    one during a save) says how to continue."""
-    try:
-        yield
-    except Interrupted:
-        raise
-    except KeyboardInterrupt:
-        raise KeyboardInterrupt(
-            f"interrupted; continue with: neatq train --resume {run.path} (from "
-            "the last checkpoint saved, or from the start if there is none)"
-        ) from None
->>>>>>> safety
-
-
-def _resume(args: argparse.Namespace) -> int:
-    """``train --resume RUN_DIR [CONFIG]``: check the config, then continue (a
+    """``train --resume RUN_DIR [CONFIG]``: the checked config and its run dir (a
     run that stopped before its first checkpoint starts over)."""
     if args.out is not None:
         raise C.ConfigError("--out: not used with --resume (the run dir is RUN_DIR)")
@@ -292,7 +258,6 @@ def _resume(args: argparse.Namespace) -> int:
             f"--resume {run.path}: config differs from the run's saved config in: "
             f"{', '.join(changed)}; pass --force to resume with it anyway"
         )
-<<<<<<< HEAD
     return cfg, exp, run
 
 
@@ -314,17 +279,21 @@ def _prepare_shared(args: argparse.Namespace, prepare: Any
     path, _, toml = text.partition("\n")
     cfg, exp = experiments.load_text(toml)
     return cfg, exp, RunDir(Path(path))
-=======
-    progress = Progress(quiet=args.quiet)
-    progress.message(
-        f"neatq: task {cfg['task']}, seed {cfg['seed']}, resuming run dir {run.path}"
-    )
-    with _resume_hint(run):
-        program = exp.program(cfg, run, progress)
-        summary = training.train(program, cfg, run, progress, resume=True,
-                                 force=args.force)
-    return _finish(summary, run, progress)
->>>>>>> safety
+
+
+@contextlib.contextmanager
+def _resume_hint(run: RunDir) -> Iterator[None]:
+    """A Ctrl-C outside the loop's own handling (while compiling, or a second
+    one during a save) says how to continue."""
+    try:
+        yield
+    except Interrupted:
+        raise
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(
+            f"interrupted; continue with: neatq train --resume {run.path} (from "
+            "the last checkpoint saved, or from the start if there is none)"
+        ) from None
 
 
 def _finish(summary: dict, run: RunDir, progress: Progress) -> int:

@@ -44,7 +44,7 @@ SKIPPED_CHECKPOINTS = "checkpoints.skipped"
 ARTEFACTS = [
     "summary.json", "solution.json", "solving_episode.csv", "trajectory.csv",
     "qtable.npy", "learner_keys.npy", "checkpoints", SKIPPED_CHECKPOINTS,
-    "metrics.jsonl", "config.toml",
+    "metrics.jsonl", "config.toml", "report",
 ]  # fmt: skip
 _PROBE = ".write_probe"
 MAX_DEFAULT_SUFFIX = 1000  # runs/<config>-<time>-2 ... -999

@@ -34,18 +34,25 @@ class Outcome(NamedTuple):
     err: str
 
 
+def _no_report(argv: list[str]) -> list[str]:
+    """``train`` without its closing report (the session's runs draw theirs)."""
+    return argv + ["--no-report"] if argv[:1] == ["train"] else argv
+
+
 def neatq(capsys, *argv: str | Path) -> Outcome:
-    """``neatq ARGV`` in this process."""
+    """``neatq ARGV`` in this process (``train`` with ``--no-report``)."""
     capsys.readouterr()
-    code = cli.main([str(a) for a in argv])
+    code = cli.main(_no_report([str(a) for a in argv]))
     captured = capsys.readouterr()
     return Outcome(code, captured.out, captured.err)
 
 
 def neatq_process(*argv: str | Path, env: dict | None = None,
                   timeout: float = 120) -> Outcome:
-    """``neatq ARGV`` as a console-script process (its stderr, exactly)."""
-    done = subprocess.run([sys.executable, "-m", "neatq_jax.cli", *map(str, argv)],
+    """``neatq ARGV`` as a console-script process (its stderr, exactly;
+    ``train`` with ``--no-report``)."""
+    done = subprocess.run([sys.executable, "-m", "neatq_jax.cli",
+                           *_no_report([str(a) for a in argv])],
                           capture_output=True, text=True, timeout=timeout,
                           env={**os.environ, **(env or {})})
     return Outcome(done.returncode, done.stdout, done.stderr)

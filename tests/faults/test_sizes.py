@@ -13,7 +13,7 @@ from faults._common import (
     neatq_process,
 )
 from neatq_jax import experiments, resources
-from neatq_jax.experiments.neatq_program import engine_config
+from neatq_jax.experiments.neatq_program import compiled_groups, engine_config
 from neatq_jax.rundir import RunDir
 from neatq_jax.tasks import base
 
@@ -83,7 +83,7 @@ def test_the_estimate_covers_the_compiled_generation(toy_config, toy_run):
     cfg, exp = experiments.load(toy_config)
     program = exp.program(cfg, RunDir(toy_run))
     program.initial_state()
-    memory = program._lowered.compile().memory_analysis()
+    memory = compiled_groups(program._args0).memory_analysis()
     used = (memory.temp_size_in_bytes + memory.argument_size_in_bytes
             + memory.output_size_in_bytes)
     spec = base.episode_spec(program.task, program.params)
