@@ -45,7 +45,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"neatq {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _train_parser(sub)
+    _evaluate_parser(sub)
+    _report_parser(sub)
+    _other_parsers(sub)
+    return parser
 
+
+def _train_parser(sub: argparse._SubParsersAction) -> None:
     train = sub.add_parser(
         "train",
         help="run an experiment from a TOML config",
@@ -92,6 +99,8 @@ def _parser() -> argparse.ArgumentParser:
         "hosts set NEATQ_COORDINATOR, NEATQ_NUM_PROCESSES and NEATQ_PROCESS_ID "
         "instead (see the README)")
 
+
+def _evaluate_parser(sub: argparse._SubParsersAction) -> None:
     evaluate = sub.add_parser(
         "evaluate",
         help="re-run the evaluation of a finished run",
@@ -108,8 +117,9 @@ def _parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", metavar="FILE",
                           help="also write the JSON to FILE (nothing else is written)")
 
-    _report_parser(sub)
 
+def _other_parsers(sub: argparse._SubParsersAction) -> None:
+    """``config``, ``tasks`` and ``bench``."""
     config = sub.add_parser(
         "config",
         help="print a config with every default filled in and documented",
@@ -138,7 +148,6 @@ def _parser() -> argparse.ArgumentParser:
         "(git clone, then pip install -e .): an installed wheel has no benchmarks/ "
         "folder, and then `neatq bench` stops with a one-line error.",
     )
-    return parser
 
 
 # -- neatq report (issue 14) ---------------------------------------------------

@@ -74,6 +74,30 @@ class Program(Protocol):
         seconds of the whole run)."""
 
 
+class SolvingGenerations:
+    """The bookkeeping of a :class:`Program` that runs ``self.total`` generations
+    and stops when ``state["solution"]["generation"]`` is set (NEAT, NEAT+Q)."""
+
+    unit = "generations"
+    total: int
+
+    def done(self, state: dict[str, Any]) -> bool:
+        """Solved."""
+        return bool(int(state["solution"]["generation"]))
+
+    def describe(self, step: int, state: dict[str, Any]) -> str:
+        """``g/G generations``."""
+        return f"{step}/{self.total} generations"
+
+    def checkpoint_meta(self, state: dict[str, Any]) -> dict[str, Any]:
+        """The solving generation, if any."""
+        return {"solved_generation": int(state["solution"]["generation"]) or None}
+
+    def bar(self, step: int, state: dict[str, Any]) -> tuple[int, int, str]:
+        """Generations."""
+        return step, self.total, "generations"
+
+
 class Hook:
     """A reporter on the loop (neat-python's ``BaseReporter``); override any."""
 

@@ -51,6 +51,7 @@ PENDULUM = [
 WALKER_CUT = 1  # the walker copy resumed as if killed after this generation
 WALKER = [
     str(ROOT / "configs" / "walker_neatq.toml"),
+    *("--set", "neatq.success=online"),  # the thesis' criterion
     *("--set", "neat.pop_size=16", "--set", "neatq.episodes_per_individual=2"),
     *("--set", "neatq.lanes=8", "--set", "neatq.generations=6"),
     *("--set", "walker.episode_seconds=1.2"),
@@ -232,8 +233,9 @@ def test_sigkill_twice_then_resume_equals_uninterrupted(runs):
         assert killed.returncode == -signal.SIGKILL, killed.stderr
     # Killed right after checkpoint 2, before generation 3 finished.
     assert boundary.lines_at_stop == 2 and boundary.steps[-1] == 2, boundary
-    # Killed after checkpoint 3, during generation 4.
-    assert middle.lines_at_stop == 3 and middle.steps[-1] == 3, middle
+    # Killed after checkpoint 3, during generation 4 or (on a loaded machine)
+    # between its metrics line and its checkpoint: both resume from 3.
+    assert middle.lines_at_stop in (3, 4) and middle.steps[-1] == 3, middle
     assert last.returncode == 0, last.stderr
     assert "neatq: error" not in last.stderr
     assert_same_run(runs.base / "kills", runs.base / "pendulum", GENS)

@@ -34,7 +34,7 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
-from neatq_jax import resources
+from neatq_jax import resources, training
 from neatq_jax.devices import call_placed, on_default_device
 from neatq_jax.experiments import artefacts, sections
 from neatq_jax.experiments.artefacts import _frozen, _rollouts
@@ -126,10 +126,9 @@ def candidate_keys(key: jax.Array, starts: int) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(starts))
 
 
-class NeatQProgram:
+class NeatQProgram(training.SolvingGenerations):
     """The generational loop of NEAT+Q on one task (module docstring)."""
 
-    unit = "generations"
     wall_time_fields = WALL_TIME_FIELDS
 
     def __init__(self, cfg: C.Config, run: RunDir, setup: TaskSetup,
@@ -195,22 +194,6 @@ class NeatQProgram:
     def _group_args(self, pop, key, stats) -> tuple:
         return (pop, key, self.hp, self.task, self.params, self.spec, self.engine,
                 self.neat, self.setup.scaling, stats, self.mesh)
-
-    def done(self, state: dict[str, Any]) -> bool:
-        """Solved."""
-        return bool(state["solution"]["generation"])
-
-    def describe(self, step: int, state: dict[str, Any]) -> str:
-        """``g/G generations``."""
-        return f"{step}/{self.total} generations"
-
-    def checkpoint_meta(self, state: dict[str, Any]) -> dict[str, Any]:
-        """The solving generation, if any."""
-        return {"solved_generation": int(state["solution"]["generation"]) or None}
-
-    def bar(self, step: int, state: dict[str, Any]) -> tuple[int, int, str]:
-        """Generations."""
-        return step, self.total, "generations"
 
     def note(self, record: dict[str, Any]) -> str:
         """Best fitness and speed."""

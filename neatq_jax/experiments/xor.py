@@ -26,7 +26,7 @@ import numpy as np
 
 from neatq_jax import config as C
 from neatq_jax import genome as G
-from neatq_jax import resources
+from neatq_jax import resources, training
 from neatq_jax.experiments.sections import (
     checkpoint_section,
     neat_params,
@@ -114,12 +114,11 @@ def _genome(pop: G.Population, index: int) -> G.Genome:
     return jax.device_get(G.take(pop, index))
 
 
-class XorProgram:
+class XorProgram(training.SolvingGenerations):
     """NEAT on XOR as a :class:`~neatq_jax.training.Program`: a step is a
     generation; ``tell`` draws from the key in the NeatState, so a resumed run
     equals an uninterrupted one except :data:`WALL_TIME_FIELDS`."""
 
-    unit = "generations"
     wall_time_fields = WALL_TIME_FIELDS
 
     def __init__(self, cfg: C.Config, run: RunDir, progress: Progress | None = None):
@@ -148,22 +147,6 @@ class XorProgram:
                 "genome": jax.tree.map(np.zeros_like, first),
             },
         }
-
-    def done(self, state: dict[str, Any]) -> bool:
-        """Solved."""
-        return bool(int(state["solution"]["generation"]))
-
-    def describe(self, step: int, state: dict[str, Any]) -> str:
-        """``g/G generations``."""
-        return f"{step}/{self.total} generations"
-
-    def checkpoint_meta(self, state: dict[str, Any]) -> dict[str, Any]:
-        """The solving generation, if any."""
-        return {"solved_generation": int(state["solution"]["generation"]) or None}
-
-    def bar(self, step: int, state: dict[str, Any]) -> tuple[int, int, str]:
-        """Generations."""
-        return step, self.total, "generations"
 
     def note(self, record: dict[str, Any]) -> str:
         """Best fitness and species."""

@@ -29,6 +29,7 @@ and ``step`` (with auto-reset) once, as gymnax's base class does.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -108,6 +109,45 @@ class Task:
         obs = jnp.where(done, flat_obs(reset_obs).astype(obs.dtype), obs)
         return obs, new_state, reward, terminated, truncated, info
 
+
+
+class ModuleTask(Task):
+    """A task whose params are fixed when it is built (``self.params``, static)
+    and whose dynamics are module functions: :attr:`reset_fn` ``(key, params) ->
+    (obs, state)``, :attr:`advance_fn` ``(state, action, params) -> 6-tuple`` (no
+    key: deterministic) and :attr:`trace_fn` ``(state, info) -> [F]``. The state
+    counts its steps in ``state.step``; ``params.max_steps`` is the time limit."""
+
+    params: Any = None
+    reset_fn: Callable = staticmethod(lambda key, params: NotImplemented)
+    advance_fn: Callable = staticmethod(lambda state, action, params: NotImplemented)
+    trace_fn: Callable = staticmethod(lambda state, info: NotImplemented)
+
+    @property
+    def default_params(self) -> Any:
+        """The params this task was built with."""
+        return self.params
+
+    def reset_env(self, key: jax.Array, params: Any) -> tuple[jax.Array, Any]:
+        """:attr:`reset_fn`."""
+        return self.reset_fn(key, params)
+
+    def step_env(self, key, state, action, params):
+        """:attr:`advance_fn` without the truncation flag (the key is unused)."""
+        obs, state, reward, terminated, _, info = self.advance_fn(state, action, params)
+        return obs, state, reward, terminated, info
+
+    def is_truncated(self, state: Any, params: Any) -> jax.Array:
+        """The time limit: ``state.step >= params.max_steps``."""
+        return state.step >= params.max_steps
+
+    def max_steps(self, params: Any) -> int:
+        """``params.max_steps``."""
+        return params.max_steps
+
+    def trace(self, state: Any, info: dict[str, jax.Array]) -> jax.Array:
+        """:attr:`trace_fn`."""
+        return self.trace_fn(state, info)
 
 def transition(
     task: Any, key: jax.Array, state: Any, action: jax.Array, params: Any

@@ -218,7 +218,7 @@ def trace(state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
 
 
 @dataclasses.dataclass(frozen=True)
-class PendulumTask(base.Task):
+class PendulumTask(base.ModuleTask):
     """The pendulum as a :class:`~neatq_jax.tasks.base.Task` (its params static)."""
 
     params: EnvParams = EnvParams()
@@ -227,33 +227,11 @@ class PendulumTask(base.Task):
     action_names = ("+Tmax", "0", "-Tmax")
     observation_names = ("angle/pi", "velocity/8")
 
+    reset_fn = staticmethod(reset_state)
+    advance_fn = staticmethod(advance)
+    trace_fn = staticmethod(trace)
+
     @property
     def name(self) -> str:
         """``pendulum``."""
         return "pendulum"
-
-    @property
-    def default_params(self) -> EnvParams:
-        """The params this task was built with."""
-        return self.params
-
-    def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, Any]:
-        """:func:`reset_state`."""
-        return reset_state(key, params)
-
-    def step_env(self, key, state, action, params):
-        """:func:`advance` without the truncation flag (the key is unused)."""
-        obs, state, reward, terminated, _, info = advance(state, action, params)
-        return obs, state, reward, terminated, info
-
-    def is_truncated(self, state: EnvState, params: EnvParams) -> jax.Array:
-        """The 20 s limit: ``max_steps`` decision steps."""
-        return state.step >= params.max_steps
-
-    def max_steps(self, params: EnvParams) -> int:
-        """``params.max_steps``."""
-        return params.max_steps
-
-    def trace(self, state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
-        """:func:`trace`."""
-        return trace(state, info)

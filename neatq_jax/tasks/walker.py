@@ -318,7 +318,7 @@ def trace(state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
 
 
 @dataclasses.dataclass(frozen=True)
-class WalkerTask(base.Task):
+class WalkerTask(base.ModuleTask):
     """The walker as a :class:`~neatq_jax.tasks.base.Task` (its params static)."""
 
     params: EnvParams = EnvParams()
@@ -328,36 +328,14 @@ class WalkerTask(base.Task):
     observation_names = ("theta1", "theta2", "theta3", "dtheta1", "dtheta2",
                          "dtheta3", "T3", "T2")  # fmt: skip
 
+    reset_fn = staticmethod(reset_state)
+    advance_fn = staticmethod(advance)
+    trace_fn = staticmethod(trace)
+
     @property
     def name(self) -> str:
         """``walker``."""
         return "walker"
-
-    @property
-    def default_params(self) -> EnvParams:
-        """The params this task was built with."""
-        return self.params
-
-    def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, Any]:
-        """:func:`reset_state`."""
-        return reset_state(key, params)
-
-    def step_env(self, key, state, action, params):
-        """:func:`advance` without the truncation flag (the key is unused)."""
-        obs, state, reward, terminated, _, info = advance(state, action, params)
-        return obs, state, reward, terminated, info
-
-    def is_truncated(self, state: EnvState, params: EnvParams) -> jax.Array:
-        """The 30 s limit (``info["success"]`` excludes a fall on the last step)."""
-        return state.step >= params.max_steps
-
-    def max_steps(self, params: EnvParams) -> int:
-        """``params.max_steps``."""
-        return params.max_steps
-
-    def trace(self, state: EnvState, info: dict[str, jax.Array]) -> jax.Array:
-        """:func:`trace`."""
-        return trace(state, info)
 
     def progress(self, state: EnvState) -> jax.Array:
         """Heel strikes so far: how far along the gait an episode got."""

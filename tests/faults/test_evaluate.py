@@ -96,14 +96,16 @@ SOLUTION_DAMAGE = {
 }
 
 
-@pytest.mark.parametrize("how", list(SOLUTION_DAMAGE))
-@pytest.mark.parametrize("which", ["xor", "neatq"])
+# XOR networks carry no observation statistics, so the stats cases are NEAT+Q's.
+SOLUTION_CASES = [(which, how) for which in ("xor", "neatq") for how in SOLUTION_DAMAGE
+                  if which == "neatq" or not how.startswith("stats")]
+
+
+@pytest.mark.parametrize("which, how", SOLUTION_CASES)
 def test_malformed_solution_is_one_line(tmp_path, capfd, xor_run, toy_solved,
                                         which, how):
     run = copy_run(xor_run if which == "xor" else toy_solved, tmp_path / "run")
     damage, needle = SOLUTION_DAMAGE[how]
-    if which == "xor" and how.startswith("stats"):
-        pytest.skip("XOR networks have no observation statistics")
     damage(run)
     before = snapshot(run)
     assert_one_line(neatq(capfd, "evaluate", run), needle)

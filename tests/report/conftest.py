@@ -33,6 +33,7 @@ lanes = 10
 NEATQ_RUNS = {
     # As tests/test_checkpoint_neatq.py: seed 2 solves in generation 2.
     "walker": [str(CONFIGS / "walker_neatq.toml"),
+               *("--set", "neatq.success=online"),  # the thesis' criterion
                *("--set", "neat.pop_size=16"),
                *("--set", "neatq.episodes_per_individual=2"),
                *("--set", "neatq.lanes=8", "--set", "neatq.generations=6"),
