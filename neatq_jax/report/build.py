@@ -193,7 +193,7 @@ def evolution_section(runs: list[Run], out: Path) -> Section:
 
 Columns = list[tuple[str, tuple[str, ...], str | None]]
 # The greedy episode's metrics in an aggregate (the rest are in each run's report).
-GREEDY_COLUMNS = ("success", "steps", "distance_m", "duration_s",
+GREEDY_COLUMNS = ("success", "heel_strikes", "distance_m", "duration_s",
                   "longest_upright_s", "zero_torque_fraction", "return")
 
 

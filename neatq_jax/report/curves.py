@@ -165,7 +165,7 @@ def progress_figure(runs: list[Run], out: Path, dt: float | None,
 
 
 # Where the solving episode (summary.json) sits on a progress panel.
-SOLVING_VALUE = {"longest_episode_steps": "env_steps", "progress": "steps",
+SOLVING_VALUE = {"longest_episode_steps": "env_steps", "progress": "heel_strikes",
                  "best_episode_return": "return"}
 
 

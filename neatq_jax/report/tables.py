@@ -53,7 +53,7 @@ NEATQ_RUN = [
     m("compile time [s]", "compile_time_s"),
 ]
 WALKER_EPISODE = [
-    m("heel strikes", "steps", thesis="steps"),
+    m("heel strikes", "heel_strikes", thesis="heel_strikes"),
     m("distance [m]", "distance_m", thesis="distance_m"),
     m("speed, last 20 steps [m/s]", "mean_speed_last20_mps",
       thesis="mean_speed_last20_mps"),

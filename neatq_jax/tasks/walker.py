@@ -45,7 +45,7 @@ _ANGLE_RATE_HIGH = (3 * math.pi / 4, 11 * math.pi / 6, 2 * math.pi / 3, 1.0, 10.
 
 # Thesis §5.3 gait of the solution network, for reports next to ``gait_metrics``.
 THESIS_GAIT = {
-    "steps": 42,
+    "heel_strikes": 42,
     "distance_m": 9.36,
     "mean_speed_last20_mps": 0.36,
     "top_speed_mps": 0.48,
@@ -250,7 +250,7 @@ def gait_metrics(
     is the stretch between strikes k−1 and k, with strike 0 the start (x = 0,
     t = 0); strike at array index i happens at t = (i + 1)·dt.
 
-    - ``steps``: heel strikes;
+    - ``heel_strikes``: heel strikes (not env steps);
     - ``distance_m``: sum of step lengths, the world x of the last stance foot
       (foot to foot, so independent of where the hip ends);
     - ``hip_distance_m``: hip x displacement over the rollout (start hip x = 0);
@@ -287,7 +287,7 @@ def gait_metrics(
     else:
         mean_speed = top_speed = dimensionless = step_length = None
     return {
-        "steps": int(n),
+        "heel_strikes": int(n),
         "distance_m": distance,
         "hip_distance_m": float(hip_x[-1]) if hip_x.size else 0.0,
         "mean_speed_last20_mps": mean_speed,

@@ -56,7 +56,7 @@ def test_neatq_report_shows_the_summary(run_dir, kind):
         _check(rows, label, 1, tables.lookup(summary, path))
     if kind == "walker":
         assert summary["solved"] and rows["heel strikes"][0][1] == str(
-            summary["solving_episode"]["steps"])
+            summary["solving_episode"]["heel_strikes"])
         assert rows["heel strikes"][0][3] == "42"  # the thesis' 42 steps
 
 

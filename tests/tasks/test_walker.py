@@ -283,7 +283,7 @@ def test_gait_metrics_synthetic():
     # Strikes at t = 0.1, 0.25, 0.5 s with steps of 0.2, 0.3, 0.25 m.
     strike, sx, hx = _synthetic(100, [19, 49, 99], [0.2, 0.3, 0.25])
     m = task.gait_metrics(strike, sx, hx, PARAMS)
-    assert m["steps"] == 3
+    assert m["heel_strikes"] == 3
     assert m["distance_m"] == pytest.approx(0.75)
     assert m["hip_distance_m"] == pytest.approx(0.80)
     assert m["mean_speed_last20_mps"] == pytest.approx(0.75 / 0.5)  # < 20 steps: all
@@ -300,11 +300,11 @@ def test_gait_metrics_synthetic():
     done = np.zeros(100, bool)
     done[60] = True
     m3 = task.gait_metrics(strike, sx, hx, PARAMS, done=done)
-    assert m3["steps"] == 2 and m3["duration_s"] == pytest.approx(61 * dt)
+    assert m3["heel_strikes"] == 2 and m3["duration_s"] == pytest.approx(61 * dt)
     assert m3["distance_m"] == pytest.approx(0.5)
     # No strikes: speeds undefined.
     m4 = task.gait_metrics(np.zeros(10, bool), np.zeros(10), np.zeros(10), PARAMS)
-    assert m4["steps"] == 0 and m4["mean_speed_last20_mps"] is None
+    assert m4["heel_strikes"] == 0 and m4["mean_speed_last20_mps"] is None
 
 
 def test_gait_metrics_thesis_like_rollout():
@@ -313,7 +313,7 @@ def test_gait_metrics_thesis_like_rollout():
     lengths = np.full(42, 9.36 / 42)
     strike, sx, hx = _synthetic(6000, idx, lengths)
     m = task.gait_metrics(strike, sx, hx, PARAMS)
-    assert m["success"] and m["steps"] == 42
+    assert m["success"] and m["heel_strikes"] == 42
     assert m["distance_m"] == pytest.approx(9.36)
     t = (idx + 1) * PARAMS.physics.dt
     assert m["mean_speed_last20_mps"] == pytest.approx(
