@@ -162,7 +162,11 @@ def launch_local(argv: list[str], processes: int) -> int:
     """
     cores = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                 else (os.cpu_count() or 1))
-    base = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    base = dict(os.environ)
+    # The host-device count is each process's own; other XLA flags carry over.
+    base["XLA_FLAGS"] = " ".join(
+        f for f in os.environ.get("XLA_FLAGS", "").split()
+        if not f.startswith("--xla_force_host_platform_device_count"))
     base.update({ENV_COORDINATOR: f"127.0.0.1:{_free_port()}",
                  ENV_PROCESSES: str(processes),
                  "NEATQ_HOST_DEVICES": str(max(1, cores // processes))})
