@@ -11,15 +11,22 @@ import tempfile
 import neatq_jax._host_devices  # noqa: F401  (one host device per core, as neatq)
 
 # The tests compile hundreds of small programs and run each briefly, so XLA's
-# backend optimisation (LLVM -O3) costs more than it saves: the test process and
-# the `neatq` processes it starts (they inherit XLA_FLAGS) compile at level 0.
-# Results may differ from -O3's in the last bits, so every run a test compares
-# must come from this setting, which is why it is set for all of them here.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                           + " --xla_backend_optimization_level=0").strip()
+# backend optimisation (LLVM -O3) costs more than it saves: this process compiles
+# at level 0 (a third less test time). XLA reads its flags once, when the backend
+# starts; they are then restored, so the `neatq` processes that tests start
+# compile and run as users' do. Level 0 can change float results in the last bits,
+# so a test that compares a run of this process with one of a subprocess gives the
+# subprocess NEATQ_TEST_XLA_FLAGS (tests/test_checkpoint.py).
+_USER_FLAGS = os.environ.get("XLA_FLAGS", "")
+os.environ["NEATQ_TEST_XLA_FLAGS"] = (
+    f"{_USER_FLAGS} --xla_backend_optimization_level=0".strip())
+os.environ["XLA_FLAGS"] = os.environ["NEATQ_TEST_XLA_FLAGS"]
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
+
+jax.devices()  # the backend starts here, with the flags above
+os.environ["XLA_FLAGS"] = _USER_FLAGS
 
 os.environ.setdefault(
     "NEATQ_CACHE_DIR", tempfile.mkdtemp(prefix="neatq-test-xla-cache-")

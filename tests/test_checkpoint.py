@@ -157,8 +157,12 @@ def runs(tmp_path_factory) -> tuple[Path, dict[str, Stopped]]:
     procs, logs = {}, {}
     for name in STOPS:
         logs[name] = open(base / f"{name}.stderr", "w+")
+        # This process's XLA flags, so the stopped runs' numerics match the
+        # in-process reference and resumes (tests/conftest.py).
+        env = {**os.environ, "XLA_FLAGS": os.environ["NEATQ_TEST_XLA_FLAGS"]}
         procs[name] = subprocess.Popen(
-            _train_cmd(base / name), stdout=subprocess.DEVNULL, stderr=logs[name]
+            _train_cmd(base / name), stdout=subprocess.DEVNULL, stderr=logs[name],
+            env=env,
         )
     errors: list[str] = []
     watcher = threading.Thread(target=_stop_runs, args=(base, procs, errors))

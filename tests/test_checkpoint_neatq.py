@@ -66,10 +66,11 @@ def _saved(step: int) -> Callable[[Path], bool]:
     return lambda run: (run / "checkpoints" / str(step)).is_dir()
 
 
-def _third_of_a_generation(run: Path) -> float:
-    """A third of the last generation's compiled call, in seconds."""
+def _tenth_of_a_generation(run: Path) -> float:
+    """A tenth of the last generation's compiled call, in seconds (little enough
+    that a loaded machine still stops the run before the generation's end)."""
     last = _metrics(run)[-1]
-    return last["env_steps"] / last["env_steps_per_s"] / 3
+    return last["env_steps"] / last["env_steps_per_s"] / 10
 
 
 class Stop(NamedTuple):
@@ -86,8 +87,8 @@ SCENARIOS: dict[str, list[Stop | None]] = {
     "kills": [
         # Checkpoint 2 is complete and generation 3 is about to start.
         Stop(_saved(2), signal.SIGKILL),
-        # A third into generation 4 (after the resume from checkpoint 2).
-        Stop(_saved(3), signal.SIGKILL, _third_of_a_generation),
+        # A tenth into generation 4 (after the resume from checkpoint 2).
+        Stop(_saved(3), signal.SIGKILL, _tenth_of_a_generation),
         None,
     ],
     "sigint": [Stop(lambda run: _lines(run) >= 2, signal.SIGINT), None],
