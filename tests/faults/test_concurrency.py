@@ -45,6 +45,27 @@ def _wait_for(path, proc, timeout=120.0):
         time.sleep(0.01)
 
 
+def _interrupted(run, proc, marker: str, delays: tuple[float, ...]):
+    """Yield ``(run, proc, thread)``, where the thread sends ``proc`` a SIGINT
+    after each of ``delays`` (seconds) once ``run/marker`` exists; then kill
+    ``proc`` if it still runs."""
+
+    def send():
+        try:
+            _wait_for(run / marker, proc)
+        except AssertionError:
+            return
+        for delay in delays:
+            time.sleep(delay)
+            proc.send_signal(signal.SIGINT)
+
+    thread = threading.Thread(target=send)
+    thread.start()
+    yield run, proc, thread
+    if proc.poll() is None:
+        proc.kill()
+
+
 @pytest.fixture(scope="module")
 def double_ctrl_c(tmp_path_factory):
     """A run that gets SIGINT, then a second SIGINT while it saves (a large
@@ -53,21 +74,7 @@ def double_ctrl_c(tmp_path_factory):
     proc = _start("train", SMOKE_QTABLE, "--out", run, "--quiet",
                   "--set", "qlearning.num_learners=1024", "--set",
                   "qlearning.episodes=4", "--set", "qlearning.chunk_episodes=1")
-
-    def signals():
-        try:
-            _wait_for(run / "metrics.jsonl", proc)
-        except AssertionError:
-            return
-        proc.send_signal(signal.SIGINT)
-        time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
-
-    thread = threading.Thread(target=signals)
-    thread.start()
-    yield run, proc, thread
-    if proc.poll() is None:
-        proc.kill()
+    yield from _interrupted(run, proc, "metrics.jsonl", (0.0, 0.05))
 
 
 @pytest.fixture(scope="module")
@@ -79,20 +86,8 @@ def compiling_ctrl_c(tmp_path_factory):
         [sys.executable, "-m", "neatq_jax.cli", "train", str(SMOKE_XOR), "--out",
          str(run), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         text=True, env={**os.environ, "NEATQ_CACHE_DIR": ""})
-
-    def signal_it():
-        try:
-            _wait_for(run / "config.toml", proc)
-        except AssertionError:
-            return
-        time.sleep(0.5)  # into XorProgram.initial_state's compiles
-        proc.send_signal(signal.SIGINT)
-
-    thread = threading.Thread(target=signal_it)
-    thread.start()
-    yield run, proc, thread
-    if proc.poll() is None:
-        proc.kill()
+    # 0.5 s after config.toml: into XorProgram.initial_state's compiles.
+    yield from _interrupted(run, proc, "config.toml", (0.5,))
 
 
 def test_a_second_writer_is_refused_and_a_killed_run_never_blocks(
