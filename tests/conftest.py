@@ -11,22 +11,16 @@ import tempfile
 import neatq_jax._host_devices  # noqa: F401  (one host device per core, as neatq)
 
 # The tests compile hundreds of small programs and run each briefly, so XLA's
-# backend optimisation (LLVM -O3) costs more than it saves: this process compiles
-# at level 0 (a third less test time). XLA reads its flags once, when the backend
-# starts; they are then restored, so the `neatq` processes that tests start
-# compile and run as users' do. Level 0 can change float results in the last bits,
-# so a test that compares a run of this process with one of a subprocess gives the
-# subprocess NEATQ_TEST_XLA_FLAGS (tests/test_checkpoint.py).
-_USER_FLAGS = os.environ.get("XLA_FLAGS", "")
-os.environ["NEATQ_TEST_XLA_FLAGS"] = (
-    f"{_USER_FLAGS} --xla_backend_optimization_level=0".strip())
-os.environ["XLA_FLAGS"] = os.environ["NEATQ_TEST_XLA_FLAGS"]
+# backend optimisation (LLVM -O3) costs more than it saves: the test process and
+# every `neatq` process a test starts (they inherit XLA_FLAGS) compile at level 0,
+# which about halves the suite's time. Level 0 can change float results in the last
+# bits, so every run a test compares with another is compiled at the same level.
+os.environ["XLA_FLAGS"] = (
+    f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip())
+os.environ["NEATQ_TEST_XLA_FLAGS"] = os.environ["XLA_FLAGS"]
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
-
-jax.devices()  # the backend starts here, with the flags above
-os.environ["XLA_FLAGS"] = _USER_FLAGS
 
 os.environ.setdefault(
     "NEATQ_CACHE_DIR", tempfile.mkdtemp(prefix="neatq-test-xla-cache-")
@@ -37,3 +31,32 @@ os.environ.setdefault(
 def _strict_promotion():
     with jax.numpy_dtype_promotion("strict"), jax.numpy_rank_promotion("raise"):
         yield
+
+
+# Files that take a minute or more (subprocess runs): xdist hands out work units
+# in collection order, so they go first rather than leave one core idle at the end.
+HEAVY_FIRST = (
+    "tests/test_distributed.py",
+    "tests/test_checkpoint_neatq.py",
+    "tests/report/",
+    "tests/test_bench.py",
+    "tests/test_checkpoint_xor.py",
+)
+
+
+def _heaviness(item: pytest.Item) -> int:
+    """Rank of ``item``'s file in HEAVY_FIRST (the rest after, in their order)."""
+    path = item.nodeid.split("::")[0]
+    ranks = [i for i, prefix in enumerate(HEAVY_FIRST) if path.startswith(prefix)]
+    return ranks[0] if ranks else len(HEAVY_FIRST)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config: pytest.Config, items: list) -> None:
+    """One xdist work unit per test file, and one for tests/report/, whose files
+    share the session's trained runs (two workers would each train them)."""
+    for item in items:
+        path = item.nodeid.split("::")[0]
+        group = "tests/report" if path.startswith("tests/report/") else path
+        item.add_marker(pytest.mark.xdist_group(group))
+    items.sort(key=_heaviness)  # stable: each file keeps its order

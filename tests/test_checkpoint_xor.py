@@ -1,19 +1,16 @@
-"""Checkpoint and resume of XOR runs (issue 6): kills, signals, a solving run.
+"""Checkpoint and resume of XOR runs (issue 6): kills across the solving generation.
 
 Every run is a real ``neatq train`` subprocess of the smoke config with seed 19,
 which solves XOR in generation 15, checkpointed every 2 generations. The runs
 share a JAX persistent compilation cache (a temp dir), so only the reference
 run pays the compile; the other sessions start in a few seconds.
 
-- kills: SIGKILL at a generation boundary (checkpoint 4 complete), resume,
-  SIGKILL in the middle of the run (generation 7 written, not checkpointed),
-  resume to the end;
-- signals: SIGINT → exit 130, resume, SIGTERM → exit 143, resume to the end;
-- finished: a copy of the finished run without its outputs, resumed (the
-  checkpoint of the solving generation rewrites them).
-
-The last kills session resumes from checkpoint 6 through the solving
-generation, so a resume that has to find the solution is covered there.
+SIGKILL at a generation boundary (checkpoint 4 complete), resume, SIGKILL in the
+middle of the run (generation 7 written, not checkpointed), resume to the end:
+from checkpoint 6 through the solving generation, so a resume that has to find
+the solution is covered. SIGINT/SIGTERM and a finished run that lost its outputs
+go through the same training loop and are tested on the tabular
+(tests/test_checkpoint.py) and NEAT+Q (tests/test_checkpoint_neatq.py) programs.
 
 Each resumed run must equal the uninterrupted reference: metrics.jsonl and
 summary.json minus the wall-time fields, and solution.json byte for byte.
@@ -21,13 +18,11 @@ summary.json minus the wall-time fields, and solution.json byte for byte.
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import NamedTuple
 
@@ -47,7 +42,6 @@ CONFIG = [
     *("--set", "neat.init_weight_range=2.5"),
     *("--set", "checkpoint.every=2"),
 ]
-OUTPUTS = ("summary.json", "solution.json")
 WALL = {"wall_time_s", "compile_time_s"}
 
 
@@ -58,23 +52,14 @@ class Stop(NamedTuple):
     signum: int
 
 
-# The sessions of each scenario: a Stop, or None to run to the end. The first
-# session of "kills" and "signals" is a new run, the others are --resume.
-SCENARIOS: dict[str, list[Stop | None]] = {
-    "kills": [
-        # Checkpoint 4 is complete and generation 5 is about to start.
-        Stop(lambda run: (run / "checkpoints" / "4").is_dir(), signal.SIGKILL),
-        # Generation 7 is written but not checkpointed (every 2): mid-run.
-        Stop(lambda run: _lines(run) >= 7, signal.SIGKILL),
-        None,
-    ],
-    "signals": [
-        Stop(lambda run: _lines(run) >= 3, signal.SIGINT),
-        Stop(lambda run: _lines(run) >= 9, signal.SIGTERM),
-        None,
-    ],
-    "finished": [None],
-}
+# The sessions after the reference: a new run, then --resume.
+KILLS: list[Stop | None] = [
+    # Checkpoint 4 is complete and generation 5 is about to start.
+    Stop(lambda run: (run / "checkpoints" / "4").is_dir(), signal.SIGKILL),
+    # Generation 7 is written but not checkpointed (every 2): mid-run.
+    Stop(lambda run: _lines(run) >= 7, signal.SIGKILL),
+    None,
+]
 
 
 class Session(NamedTuple):
@@ -110,33 +95,16 @@ def _session(
     return Session(proc.returncode, log.read_text(), _lines(run), checkpoint_steps(run))
 
 
-def _copy_without_outputs(reference: Path, dest: Path) -> None:
-    """A copy of the finished run without its output files."""
-    shutil.copytree(reference, dest)
-    for name in OUTPUTS:
-        (dest / name).unlink()
-
-
-def _scenario(base: Path, name: str, env: dict[str, str]) -> list[Session]:
-    """Run the sessions of ``SCENARIOS[name]`` on ``base/name`` one after another."""
-    run, sessions = base / name, []
-    for i, stop in enumerate(SCENARIOS[name]):
-        new = i == 0 and name in ("kills", "signals")
-        args = [*CONFIG, "--out", str(run)] if new else ["--resume", str(run)]
-        sessions.append(_session(args, run, base / f"{name}.{i}.log", stop, env))
-    return sessions
-
-
 class Runs(NamedTuple):
-    """Where the runs are, and the sessions of every scenario."""
+    """Where the runs are, and the sessions of the killed run."""
 
     base: Path
-    sessions: dict[str, list[Session]]
+    kills: list[Session]
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> Runs:
-    """The reference run, then every scenario concurrently (2 cores)."""
+    """The reference run, then the killed and resumed one."""
     base = tmp_path_factory.mktemp("xor_runs")
     env = dict(
         os.environ,
@@ -144,14 +112,15 @@ def runs(tmp_path_factory) -> Runs:
         JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
         JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
     )
-    reference = base / "reference"
+    reference, run = base / "reference", base / "kills"
     ref = _session([*CONFIG, "--out", str(reference)], reference,
                    base / "reference.log", None, env)  # fmt: skip
     assert ref.returncode == 0, ref.stderr
-    _copy_without_outputs(reference, base / "finished")
-    with ThreadPoolExecutor(len(SCENARIOS)) as pool:
-        futures = {name: pool.submit(_scenario, base, name, env) for name in SCENARIOS}
-        return Runs(base, {name: f.result() for name, f in futures.items()})
+    sessions = []
+    for i, stop in enumerate(KILLS):
+        args = [*CONFIG, "--out", str(run)] if i == 0 else ["--resume", str(run)]
+        sessions.append(_session(args, run, base / f"kills.{i}.log", stop, env))
+    return Runs(base, sessions)
 
 
 def _without(record: dict) -> dict:
@@ -185,7 +154,7 @@ def test_reference_solves_with_checkpoints(runs):
 
 def test_sigkill_twice_then_resume_equals_uninterrupted(runs):
     """SIGKILL at a generation boundary, resume, SIGKILL mid-run, resume."""
-    boundary, middle, last = runs.sessions["kills"]
+    boundary, middle, last = runs.kills
     for killed in (boundary, middle):
         assert killed.returncode == -signal.SIGKILL, killed.stderr
     assert boundary.steps[-1] == 4 and boundary.lines_at_exit < SOLVED_IN, boundary
@@ -194,29 +163,3 @@ def test_sigkill_twice_then_resume_equals_uninterrupted(runs):
     assert last.returncode == 0, last.stderr
     assert "neatq: error" not in last.stderr
     assert_same_run(runs.base / "kills", runs.base / "reference")
-
-
-def test_sigint_and_sigterm_save_exit_130_143_and_resume(runs):
-    """SIGINT/SIGTERM save the last complete generation, exit 130/143, resume."""
-    run = runs.base / "signals"
-    *stopped, resumed = runs.sessions["signals"]
-    signals = (("SIGINT", 130), ("SIGTERM", 143))
-    for session, (name, code) in zip(stopped, signals, strict=True):
-        assert session.returncode == code, session.stderr
-        at = session.steps[-1]
-        assert at == session.lines_at_exit < SOLVED_IN, session  # saved at a stop
-        last = session.stderr.strip().splitlines()[-1]
-        assert last == (
-            f"neatq: stopped by {name} after {at}/{GENS} generations; checkpoint "
-            f"saved; continue with: neatq train --resume {run}"
-        )
-    assert resumed.returncode == 0, resumed.stderr
-    assert_same_run(run, runs.base / "reference")
-
-
-def test_resume_of_a_finished_run_rewrites_its_outputs(runs):
-    """A solved run that lost its outputs gets the same ones back."""
-    (resumed,) = runs.sessions["finished"]
-    assert resumed.returncode == 0, resumed.stderr
-    assert "neatq: error" not in resumed.stderr
-    assert_same_run(runs.base / "finished", runs.base / "reference")
