@@ -3,13 +3,22 @@
 Each phase of the engine's loop step (neatq_jax/neatq/engine.py) runs alone in a
 compiled loop of ``steps`` iterations over one selection group's lanes, on a
 population taken from a real run: the walker's transition (physics), the forward
-pass, the TD update, the whole act phase (physics, ε-greedy, trace, selects) and
-the whole step (everything, switching included). Times are per lane-step; the
-phases overlap a little in the whole step, which is what a generation runs.
+pass, the TD update, the act phase on a fixed forward pass (physics, ε-greedy,
+trace row, selects), one lane's episode end and restart per iteration (switch:
+write-back, selection, reset, loading), and the whole step, which is what a
+generation runs. Times are per lane-step; ``switching`` is the share of the whole
+step's iterations in which some lane switches (each of those pays one switch).
+
+Why a lane-step costs what it does: :func:`loop_ops` counts the operations XLA
+runs per iteration of each phase's compiled loop (each is one kernel call on the
+CPU), and :func:`lane_sweep` times the whole step on 1×, 2×, 4× the lanes (the
+group's population repeated): a per-iteration time that hardly grows with the
+lanes says the step is bound by the number of operations, not by arithmetic.
 """
 
 from __future__ import annotations
 
+import re
 import time
 from typing import Any
 
@@ -32,8 +41,9 @@ def _timed(fn, carry, repeats: int = 3) -> float:
     return best
 
 
-def phase_loops(s: E.Setup, steps: int) -> dict[str, Any]:
-    """One jitted loop per phase, each over ``steps`` iterations of the carry."""
+def phase_loops(s: E.Setup, carry0: E.Carry, steps: int) -> dict[str, Any]:
+    """One jitted loop per phase, each over ``steps`` iterations of a carry like
+    ``carry0``."""
 
     def loop(body):
         return jax.jit(lambda c: jax.lax.fori_loop(0, steps, lambda i, c: body(c), c))
@@ -58,31 +68,119 @@ def phase_loops(s: E.Setup, steps: int) -> dict[str, Any]:
         lanes, _ = E._learn(s, lanes, c.indiv, q)
         return c._replace(lanes=lanes, k=c.k + 1)
 
+    fwd0, y0, q0 = E._forward(s, carry0.lanes)  # one fixed forward pass for act
+
     def act(c: E.Carry) -> E.Carry:
-        fwd, y_out, q = E._forward(s, c.lanes)
-        lanes, _ = E._act(s, c.lanes, fwd, y_out, q, jnp.ones((s.n_lanes,), bool),
+        lanes, _ = E._act(s, c.lanes, fwd0, y0, q0, jnp.ones((s.n_lanes,), bool),
                           c.noise, c.k)
         # Keep the lanes mid-episode so every iteration acts.
         lanes = lanes._replace(ended=c.lanes.ended, bad=c.lanes.bad,
                                length=c.lanes.length)
         return c._replace(lanes=lanes, k=c.k + 1)
 
+    def switch(c: E.Carry) -> E.Carry:
+        one = (jnp.arange(s.n_lanes) == c.k % s.n_lanes) & (c.lanes.ind >= 0)
+        lanes, indiv, started, counts = E._switch(s, c.lanes, c.indiv, c.started,
+                                                  c.k, one, c.counts)
+        return c._replace(lanes=lanes, indiv=indiv, counts=counts, k=c.k + 1)
+
     return {"physics": loop(physics), "forward": loop(forward), "td": loop(learn),
-            "act": loop(act), "step": loop(lambda c: E._step(s, c))}
+            "act": loop(act), "switch": loop(switch),
+            "step": loop(lambda c: E._step(s, c))}
 
 
-def profile(program: Any, pop: G.Population, steps: int = 2000) -> dict[str, float]:
-    """Microseconds per lane-step of each phase, on ``program``'s first group of
-    ``pop`` (a population of the run, shapes as the config's)."""
+def switching_share(s: E.Setup, carry: E.Carry, steps: int) -> float:
+    """Share of ``steps`` whole-step iterations in which some lane starts anew."""
+
+    def body(i, c_n):
+        c, n = c_n
+        nxt = E._step(s, c)
+        restarted = (nxt.lanes.ind >= 0) & (nxt.lanes.length < c.lanes.length)
+        return nxt, n + jnp.any(restarted | (nxt.lanes.ind != c.lanes.ind))
+
+    _, n = jax.jit(lambda c: jax.lax.fori_loop(0, steps, body, (c, jnp.int32(0))))(
+        carry)
+    return float(n) / steps
+
+
+# HLO instructions that run no kernel of their own.
+_FREE = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
+
+
+def _computations(hlo: str) -> dict[str, list[str]]:
+    """Computation name → its instruction lines, of compiled HLO text."""
+    comps: dict[str, list[str]] = {}
+    name = None
+    for line in hlo.splitlines():
+        head = re.match(r"^(ENTRY )?%?([\w.\-]+) .*\{$", line)
+        if head and not line.startswith(" "):
+            name = "ENTRY" if head.group(1) else head.group(2)
+            comps[name] = []
+        elif name and " = " in line:
+            comps[name].append(line)
+    return comps
+
+
+def loop_ops(hlo: str) -> tuple[int, int]:
+    """Operations in the body of the outermost loop of compiled ``hlo`` text, and
+    in the bodies of the loops nested in it (each run once per inner iteration)."""
+    comps = _computations(hlo)
+
+    def loops_in(comp: str) -> list[str]:
+        return [re.search(r"body=%?([\w.\-]+)", ln).group(1)
+                for ln in comps[comp] if " while(" in ln]
+
+    def ops(comp: str) -> int:
+        kinds = [re.search(r"\s([a-z][\w\-]*)\(", ln.split(" = ", 1)[1])
+                 for ln in comps[comp]]
+        return sum(k is not None and k.group(1) not in _FREE for k in kinds)
+
+    (outer,) = loops_in("ENTRY")
+    return ops(outer), sum(ops(b) for b in loops_in(outer))
+
+
+def _group_setup(program: Any, group: G.Population, n_lanes: int
+                 ) -> tuple[E.Setup, E.Carry]:
+    """The engine's constants and first carry for ``group`` on ``n_lanes`` lanes."""
+    s, k_first = E._setup(group, jax.random.key(0), program.hp, program.task,
+                          program.params, program.spec, program.engine, program.neat,
+                          program.setup.scaling, program._obs0(), n_lanes)
+    return s, E._init_carry(s, jax.vmap(G.dense_weights)(group), k_first)
+
+
+def _first_group(program: Any, pop: G.Population) -> tuple[G.Population, int]:
+    """``program``'s first selection group of ``pop`` and its lanes."""
     cfg = program.engine
     group = jax.tree.map(lambda x: x[: x.shape[0] // cfg.groups], pop)
-    n_lanes = cfg.num_lanes(program.neat.pop_size) // cfg.groups
-    s, k_first = E._setup(group, jax.random.key(0), program.hp, program.task,
-                          program.params, program.spec, cfg, program.neat,
-                          program.setup.scaling, program._obs0(), n_lanes)
-    carry = E._init_carry(s, jax.vmap(G.dense_weights)(group), k_first)
-    loops = phase_loops(s, steps)
+    return group, cfg.num_lanes(program.neat.pop_size) // cfg.groups
+
+
+def profile(program: Any, pop: G.Population, steps: int = 2000) -> dict[str, Any]:
+    """Microseconds per lane-step of each phase, on ``program``'s first group of
+    ``pop`` (a population of the run, shapes as the config's), and the operations
+    per iteration of each phase's loop (``ops``: name → (outer, nested))."""
+    group, n_lanes = _first_group(program, pop)
+    s, carry = _group_setup(program, group, n_lanes)
+    loops = phase_loops(s, carry, steps)
     lane_steps = steps * n_lanes
-    out = {name: 1e6 * _timed(fn, carry) / lane_steps for name, fn in loops.items()}
+    out: dict[str, Any] = {
+        name: 1e6 * _timed(fn, carry) / lane_steps for name, fn in loops.items()}
+    out["ops"] = {name: loop_ops(fn.lower(carry).compile().as_text())
+                  for name, fn in loops.items()}
     out["lanes"] = n_lanes
+    out["switching"] = switching_share(s, carry, steps)
     return out
+
+
+def lane_sweep(program: Any, pop: G.Population, steps: int = 1000,
+               factors: tuple[int, ...] = (1, 2, 4)) -> list[tuple[int, float]]:
+    """(lanes, µs per loop iteration) of the whole step with the first group's
+    population repeated ``factor`` times and as many times the lanes."""
+    group, n_lanes = _first_group(program, pop)
+    rows = []
+    for factor in factors:
+        tiled = jax.tree.map(lambda x, f=factor: jnp.concatenate([x] * f), group)
+        s, carry = _group_setup(program, tiled, n_lanes * factor)
+        step = phase_loops(s, carry, steps)["step"]
+        rows.append((n_lanes * factor, 1e6 * _timed(step, carry) / steps))
+    return rows

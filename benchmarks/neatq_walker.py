@@ -35,7 +35,7 @@ import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import print_machine  # noqa: E402
-from _walker_profile import profile  # noqa: E402
+from _walker_profile import lane_sweep, profile  # noqa: E402
 
 from neatq_jax import experiments  # noqa: E402
 from neatq_jax.rundir import RunDir  # noqa: E402
@@ -68,12 +68,23 @@ def run_profile(args) -> None:
     print(f"profile: generation {args.generation} population (mean {hidden:.2f} "
           f"hidden nodes), {r['lanes']} lanes of one group, {args.steps} steps; "
           "µs per lane-step, one core")
-    for name in ("physics", "forward", "td", "act", "step"):
-        print(f"  {name:>8}: {r[name]:7.3f} µs")
-    rest = r["step"] - r["forward"] - r["td"] - r["act"]
-    print(f"  act − physics (ε-greedy, trace, selects): {r['act'] - r['physics']:.3f} "
-          f"µs; step − forward − td − act (noise, solution, switching): {rest:.3f} µs")
-    print(f"  => {1 / r['step']:.2f} M lane-steps/s per core")
+    print("     phase  µs/lane-step  ops per loop iteration (outer + nested loops)")
+    for name in ("physics", "forward", "td", "act", "switch", "step"):
+        outer, nested = r["ops"][name]
+        print(f"  {name:>8}: {r[name]:9.3f}     {outer:4d} + {nested:d}")
+    share = r["switching"]
+    parts = r["forward"] + r["td"] + r["act"] + share * r["switch"]
+    print(f"  act − physics (ε-greedy, trace row, selects): "
+          f"{r['act'] - r['physics']:.3f} µs; some lane switches in {share:.0%} of "
+          f"the steps: {share * r['switch']:.3f} µs per lane-step")
+    print(f"  step − (forward + td + act + switching): {r['step'] - parts:.3f} µs "
+          "(noise, solution, counters, the loop's own copies)")
+    print(f"  => {1 / r['step']:.2f} M lane-steps/s per core; "
+          f"{r['step'] * r['lanes'] / sum(r['ops']['step']):.2f} µs per operation")
+    print("lane sweep (the group's population repeated): whole step, one core")
+    for lanes, us in lane_sweep(program, pop, args.steps // 2):
+        print(f"  {lanes:4d} lanes: {us:7.1f} µs per iteration, "
+              f"{us / lanes:.3f} µs per lane-step")
 
 
 def physics_rate(program, lanes: int, steps: int = 2000) -> float:
