@@ -127,15 +127,26 @@ def loop_ops(hlo: str) -> tuple[int, int]:
     comps = _computations(hlo)
 
     def loops_in(comp: str) -> list[str]:
-        return [re.search(r"body=%?([\w.\-]+)", ln).group(1)
-                for ln in comps[comp] if " while(" in ln]
+        """Bodies of the loops in ``comp``, or in a call it makes (XLA wraps
+        small loops in a called computation)."""
+        out = []
+        for ln in comps[comp]:
+            if " while(" in ln:
+                out.append(re.search(r"body=%?([\w.\-]+)", ln).group(1))
+            elif " call(" in ln:
+                out += loops_in(re.search(r"to_apply=%?([\w.\-]+)", ln).group(1))
+        return out
 
     def ops(comp: str) -> int:
         kinds = [re.search(r"\s([a-z][\w\-]*)\(", ln.split(" = ", 1)[1])
                  for ln in comps[comp]]
         return sum(k is not None and k.group(1) not in _FREE for k in kinds)
 
-    (outer,) = loops_in("ENTRY")
+    # XLA may wrap the loop in a computation of its own: the outermost loop is
+    # the one whose body no other loop body contains.
+    bodies = {b for comp in comps for b in loops_in(comp)}
+    inner = {b for body in bodies for b in loops_in(body)}
+    outer = max(bodies - inner, key=ops)
     return ops(outer), sum(ops(b) for b in loops_in(outer))
 
 

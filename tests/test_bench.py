@@ -195,3 +195,32 @@ def test_seeds_script_checks_every_variant_before_training(tmp_path):
     assert proc.stderr.strip().count("\n") == 0, proc.stderr
     assert proc.stderr.startswith("seeds.py: error: pendulum.max_torque")
     assert proc.stdout == "" and not out.exists()
+
+
+def _walker_profile():
+    """benchmarks/_walker_profile.py as a module."""
+    spec = importlib.util.spec_from_file_location(
+        "_walker_profile", ROOT / "benchmarks" / "_walker_profile.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_loop_ops_counts_the_outer_and_nested_loop_bodies():
+    """The profile's operation count: more work in a body, more operations."""
+    loop_ops = _walker_profile().loop_ops
+
+    def compiled(body):
+        # A traced trip count, so XLA keeps the loop (as the engine's while loop).
+        fn = jax.jit(lambda x, n: jax.lax.fori_loop(0, n, lambda i, x: body(x), x))
+        return fn.lower(jnp.ones((4, 4), jnp.float32), 5).compile().as_text()
+
+    def nested(x):
+        return jax.lax.while_loop(lambda y: jnp.sum(y) < 1e6, lambda y: y @ y + 1.0, x)
+
+    small = loop_ops(compiled(lambda x: x * 2.0))
+    big = loop_ops(compiled(lambda x: jnp.sort(jnp.sin(x) @ x, axis=0) @ x))
+    inner = loop_ops(compiled(nested))
+    assert small[0] >= 1 and small[1] == 0
+    assert big[0] > small[0] and big[1] == 0
+    assert inner[1] >= 1  # the inner while's body
