@@ -17,7 +17,6 @@ import neatq_jax._host_devices  # noqa: F401  (one host device per core, as neat
 # bits, so every run a test compares with another is compiled at the same level.
 os.environ["XLA_FLAGS"] = (
     f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip())
-os.environ["NEATQ_TEST_XLA_FLAGS"] = os.environ["XLA_FLAGS"]
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -157,12 +157,10 @@ def runs(tmp_path_factory) -> tuple[Path, dict[str, Stopped]]:
     procs, logs = {}, {}
     for name in STOPS:
         logs[name] = open(base / f"{name}.stderr", "w+")
-        # This process's XLA flags, so the stopped runs' numerics match the
-        # in-process reference and resumes (tests/conftest.py).
-        env = {**os.environ, "XLA_FLAGS": os.environ["NEATQ_TEST_XLA_FLAGS"]}
+        # They inherit this process's XLA flags (tests/conftest.py), so their
+        # numerics match the in-process reference and resumes.
         procs[name] = subprocess.Popen(
             _train_cmd(base / name), stdout=subprocess.DEVNULL, stderr=logs[name],
-            env=env,
         )
     errors: list[str] = []
     watcher = threading.Thread(target=_stop_runs, args=(base, procs, errors))
