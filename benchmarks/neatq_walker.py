@@ -3,6 +3,7 @@
     python benchmarks/neatq_walker.py --profile        # where a lane-step goes
     python benchmarks/neatq_walker.py --throughput     # whole generations vs physics
     python benchmarks/neatq_walker.py --seeds 0 1 2 3 4  # time to the first walk
+    python benchmarks/neatq_walker.py --compile       # the generation's compile
 
 ``--profile`` runs each phase of the engine's step alone on one selection group's
 lanes, on the population of generation ``--generation`` of a real run
@@ -11,6 +12,9 @@ generations of the config (the first one compiles and is reported apart) and, in
 same process, a physics-only loop of the same lanes, so their ratio survives machine
 noise. ``--seeds`` times ``neatq train CONFIG --seed N`` in a fresh process per seed,
 first with an empty (cold) compilation cache, then again with the warm cache.
+``--compile`` traces, lowers and compiles the generation program with the
+compilation cache off (XLA options through ``XLA_FLAGS``), then runs
+``--generations`` generations with it.
 The config is ``--config`` (default: the thesis comparison config).
 """
 
@@ -38,6 +42,7 @@ from _machine import print_machine  # noqa: E402
 from _walker_profile import lane_sweep, profile  # noqa: E402
 
 from neatq_jax import experiments  # noqa: E402
+from neatq_jax.experiments.neatq_program import _run_groups  # noqa: E402
 from neatq_jax.rundir import RunDir  # noqa: E402
 from neatq_jax.tasks import base  # noqa: E402
 from neatq_jax.training import train_config  # noqa: E402
@@ -141,6 +146,31 @@ def run_throughput(args) -> None:
           f"{steps / play / devices / phys:.2f} of physics")
 
 
+def run_compile(args) -> None:
+    """Trace/lower and compile times of the generation program (cache off), and
+    the throughput of the program compiled so."""
+    jax.config.update("jax_enable_compilation_cache", False)
+    program = _program(args.config, args.overrides)
+    state = program.initial_state()
+    t0 = time.perf_counter()
+    lowered = _run_groups.lower(*program._args0)
+    t1 = time.perf_counter()
+    program._compiled = lowered.compile()
+    t2 = time.perf_counter()
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    print(f"  trace and lower {t1 - t0:.2f} s, compile {t2 - t1:.2f} s")
+    steps = wall = 0.0
+    for gen in range(1, args.generations + 1):
+        t = time.perf_counter()
+        state, record = program.run_step(state, gen)
+        if gen > 1:  # the first call also places the inputs
+            steps, wall = steps + record["env_steps"], wall + time.perf_counter() - t
+        if program.done(state):
+            break
+    if wall:
+        print(f"  generations 2-{gen}: {steps / wall / 1e6:.2f} M env-steps/s")
+
+
 def run_seed(seed: int, lanes: int, overrides: list[str],
              config: str = DEFAULT_CONFIG) -> dict:
     """Train one seed in this process into a temporary run dir; its summary."""
@@ -205,6 +235,7 @@ def main() -> None:
     parser.add_argument("--throughput", action="store_true")
     parser.add_argument("--generations", type=int, default=6)
     parser.add_argument("--seeds", type=int, nargs="+")
+    parser.add_argument("--compile", action="store_true")
     args = parser.parse_args()
     print_machine()
     if args.profile:
@@ -213,8 +244,10 @@ def main() -> None:
         run_throughput(args)
     if args.seeds:
         run_seeds(args)
-    if not (args.profile or args.throughput or args.seeds):
-        parser.error("give --profile, --throughput or --seeds")
+    if args.compile:
+        run_compile(args)
+    if not (args.profile or args.throughput or args.seeds or args.compile):
+        parser.error("give --profile, --throughput, --seeds or --compile")
 
 
 if __name__ == "__main__":
