@@ -587,6 +587,42 @@ class Checkpointer:
         return restored
 
 
+class RememberedInterrupt:
+    """Within ``with``, SIGINT raises KeyboardInterrupt as Python's default
+    handler does, and is also remembered until :meth:`delivered` is called.
+
+    A KeyboardInterrupt raised while Python runs a gc callback or a finalizer
+    (JAX registers one) is printed as "Exception ignored" and lost, so a Ctrl-C
+    while compiling could go unnoticed; :class:`GracefulStop` raises a
+    remembered one when the training loop starts.
+    """
+
+    pending = False  # a SIGINT arrived and no one has caught it yet
+
+    def __enter__(self) -> RememberedInterrupt:
+        """Install the handler (only possible in the main thread)."""
+        RememberedInterrupt.pending = False  # a new session starts clean
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    @staticmethod
+    def _handle(signum: int, frame: Any) -> None:
+        RememberedInterrupt.pending = True
+        signal.default_int_handler(signum, frame)
+
+    @staticmethod
+    def delivered() -> None:
+        """The KeyboardInterrupt was caught: nothing left to deliver."""
+        RememberedInterrupt.pending = False
+
+    def __exit__(self, *exc: Any) -> None:
+        """Restore the previous handler."""
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
 class GracefulStop:
     """Within ``with``, the first SIGINT/SIGTERM only sets :attr:`signum`.
 
@@ -625,7 +661,10 @@ class GracefulStop:
         self._old = {}
 
     def __enter__(self) -> GracefulStop:
-        """Install the handlers (only possible in the main thread)."""
+        """Install the handlers (only possible in the main thread); raise a
+        SIGINT that arrived before and was lost (:class:`RememberedInterrupt`)."""
+        if RememberedInterrupt.pending:
+            raise KeyboardInterrupt
         if threading.current_thread() is threading.main_thread():
             for signum in self.SIGNALS:
                 self._old[signum] = signal.signal(signum, self._handle)

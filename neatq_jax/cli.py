@@ -33,7 +33,7 @@ import jax
 
 from neatq_jax import config as C
 from neatq_jax import distributed, resources, runlock, training
-from neatq_jax.checkpoint import Interrupted
+from neatq_jax.checkpoint import Interrupted, RememberedInterrupt
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir, claim_default, dumps, write_atomic
 
@@ -295,10 +295,12 @@ def _resume_hint(run: RunDir) -> Iterator[None]:
     """A Ctrl-C outside the loop's own handling (while compiling, or a second
     one during a save) says how to continue."""
     try:
-        yield
+        with RememberedInterrupt():
+            yield
     except Interrupted:
         raise
     except KeyboardInterrupt:
+        RememberedInterrupt.delivered()
         raise KeyboardInterrupt(
             f"interrupted; continue with: neatq train --resume {run.path} (from "
             "the last checkpoint saved, or from the start if there is none)"

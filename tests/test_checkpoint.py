@@ -5,6 +5,7 @@ The run tests share one uninterrupted reference run of the smoke config cut into
 minus their wall-time fields, and the artefacts byte for byte.
 """
 
+import gc
 import json
 import os
 import shutil
@@ -25,7 +26,13 @@ import pytest
 
 from neatq_jax import cli
 from neatq_jax import qtable as Q
-from neatq_jax.checkpoint import Checkpointer, CheckpointError, checkpoint_steps
+from neatq_jax.checkpoint import (
+    Checkpointer,
+    CheckpointError,
+    GracefulStop,
+    RememberedInterrupt,
+    checkpoint_steps,
+)
 from neatq_jax.rundir import RunDir, RunDirError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -489,3 +496,23 @@ def test_force_fresh_run_clears_old_checkpoints(tmp_path, reference):
     run = _copy(reference, tmp_path)
     RunDir.create(run, force=True)
     assert checkpoint_steps(run) == [] and not (run / "metrics.jsonl").exists()
+
+
+def test_a_ctrl_c_lost_in_a_gc_callback_stops_the_loop_when_it_starts():
+    """Python prints and drops a KeyboardInterrupt raised in a gc callback (JAX
+    has one); a remembered SIGINT is raised again when the training loop starts."""
+
+    def interrupt_during_collection(phase, _info):
+        if phase == "start":
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)  # the handler runs here, inside the callback
+
+    with RememberedInterrupt():
+        gc.callbacks.append(interrupt_during_collection)
+        try:
+            gc.collect()  # no KeyboardInterrupt comes out of it
+        finally:
+            gc.callbacks.remove(interrupt_during_collection)
+        assert RememberedInterrupt.pending
+        with pytest.raises(KeyboardInterrupt), GracefulStop():
+            pass
