@@ -592,9 +592,10 @@ class RememberedInterrupt:
     handler does, and is also remembered until :meth:`delivered` is called.
 
     A KeyboardInterrupt raised while Python runs a gc callback or a finalizer
-    (JAX registers one) is printed as "Exception ignored" and lost, so a Ctrl-C
-    while compiling could go unnoticed; :class:`GracefulStop` raises a
-    remembered one when the training loop starts.
+    (JAX registers one) is handed to ``sys.unraisablehook`` and lost, so a
+    Ctrl-C while compiling could go unnoticed; :class:`GracefulStop` raises a
+    remembered one when the training loop starts. Such a KeyboardInterrupt is
+    not printed ("Exception ignored ..."): it is not lost, only delayed.
     """
 
     pending = False  # a SIGINT arrived and no one has caught it yet
@@ -605,7 +606,15 @@ class RememberedInterrupt:
         self._old = None
         if threading.current_thread() is threading.main_thread():
             self._old = signal.signal(signal.SIGINT, self._handle)
+        self._old_hook = sys.unraisablehook
+        sys.unraisablehook = self._unraisable
         return self
+
+    def _unraisable(self, unraisable: Any) -> None:
+        """Drop a remembered KeyboardInterrupt; pass anything else on."""
+        if not (RememberedInterrupt.pending
+                and isinstance(unraisable.exc_value, KeyboardInterrupt)):
+            self._old_hook(unraisable)
 
     @staticmethod
     def _handle(signum: int, frame: Any) -> None:
@@ -618,7 +627,8 @@ class RememberedInterrupt:
         RememberedInterrupt.pending = False
 
     def __exit__(self, *exc: Any) -> None:
-        """Restore the previous handler."""
+        """Restore the previous handler and unraisable hook."""
+        sys.unraisablehook = self._old_hook
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
 

@@ -498,21 +498,30 @@ def test_force_fresh_run_clears_old_checkpoints(tmp_path, reference):
     assert checkpoint_steps(run) == [] and not (run / "metrics.jsonl").exists()
 
 
-def test_a_ctrl_c_lost_in_a_gc_callback_stops_the_loop_when_it_starts():
-    """Python prints and drops a KeyboardInterrupt raised in a gc callback (JAX
-    has one); a remembered SIGINT is raised again when the training loop starts."""
+def test_a_ctrl_c_lost_in_a_gc_callback_stops_the_loop_when_it_starts(monkeypatch):
+    """Python drops a KeyboardInterrupt raised in a gc callback (JAX has one) and
+    hands it to sys.unraisablehook; a remembered SIGINT is not printed there and
+    is raised again when the training loop starts. Other unraisables pass on."""
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: seen.append(u.exc_type))
 
     def interrupt_during_collection(phase, _info):
         if phase == "start":
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.01)  # the handler runs here, inside the callback
 
+    def fail_during_collection(phase, _info):
+        if phase == "start":
+            raise ValueError("not an interrupt")
+
     with RememberedInterrupt():
-        gc.callbacks.append(interrupt_during_collection)
-        try:
-            gc.collect()  # no KeyboardInterrupt comes out of it
-        finally:
-            gc.callbacks.remove(interrupt_during_collection)
+        for callback in (interrupt_during_collection, fail_during_collection):
+            gc.callbacks.append(callback)
+            try:
+                gc.collect()  # no exception comes out of it
+            finally:
+                gc.callbacks.remove(callback)
         assert RememberedInterrupt.pending
+        assert seen == [ValueError], seen
         with pytest.raises(KeyboardInterrupt), GracefulStop():
             pass
