@@ -15,8 +15,10 @@ import neatq_jax._host_devices  # noqa: F401  (one host device per core, as neat
 # every `neatq` process a test starts (they inherit XLA_FLAGS) compile at level 0,
 # which about halves the suite's time. Level 0 can change float results in the last
 # bits, so every run a test compares with another is compiled at the same level.
+# XLA's newer fusion emitters compile a third slower on CPU, so they are off too.
 os.environ["XLA_FLAGS"] = (
-    f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip())
+    f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0"
+    " --xla_cpu_use_fusion_emitters=false").strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -24,6 +26,10 @@ import pytest  # noqa: E402
 os.environ.setdefault(
     "NEATQ_CACHE_DIR", tempfile.mkdtemp(prefix="neatq-test-xla-cache-")
 )
+# Both xdist workers (they inherit the controller's environment) and every `neatq`
+# subprocess share that cache, so a program compiled by one is loaded by the rest.
+jax.config.update("jax_compilation_cache_dir", os.environ["NEATQ_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
 @pytest.fixture(autouse=True)

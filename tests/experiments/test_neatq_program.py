@@ -20,14 +20,20 @@ SMOKE = ROOT / "configs" / "smoke_pendulum_neatq.toml"
 
 
 class CompileCounter:
-    """Counts XLA backend compiles while active."""
+    """Counts XLA backend compiles while active, and programs loaded from the
+    persistent compilation cache instead (the tests keep one)."""
 
     def __init__(self):
         self.count, self.on = 0, False
-        jax.monitoring.register_event_duration_secs_listener(self._event)
+        jax.monitoring.register_event_duration_secs_listener(self._duration)
+        jax.monitoring.register_event_listener(self._event)
 
-    def _event(self, name, seconds, **_):
-        if self.on and name == "/jax/core/compile/backend_compile_duration":
+    def _duration(self, name, _seconds, **_):
+        self._event(name)
+
+    def _event(self, name, **_):
+        if self.on and name in ("/jax/core/compile/backend_compile_duration",
+                                "/jax/compilation_cache/cache_hits"):
             self.count += 1
 
     def __enter__(self):
