@@ -105,9 +105,11 @@ def _assign_species(
 
 
 # NEAT's bookkeeping runs once a generation and takes milliseconds, but its
-# programs are large: LLVM's optimisations would triple their compile time for
-# nothing (the results are the same bit for bit; tested in tests/genome).
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
+# programs are large: LLVM's optimisations would triple their compile time, and
+# XLA's CPU fusion emitters double it again, for nothing (the new generation is
+# the same bit for bit; tested in tests/genome).
+FAST_COMPILE = {"xla_backend_optimization_level": 0,
+                "xla_cpu_use_fusion_emitters": False}
 
 
 @partial(jax.jit, static_argnums=1, compiler_options=FAST_COMPILE)

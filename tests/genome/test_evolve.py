@@ -143,21 +143,27 @@ def test_evolve_callback_and_xor_solves():
     )
 
 
-def test_fast_compile_of_tell_gives_the_same_generations():
-    # tell is compiled without LLVM's optimisations (evolve.FAST_COMPILE): the
-    # next generations must be the same bit for bit as fully optimised code.
+def test_fast_compile_of_init_and_tell_gives_the_same_generations():
+    # init and tell are compiled without LLVM's optimisations or XLA's CPU fusion
+    # emitters (evolve.FAST_COMPILE): the population and the next generations must
+    # be the same bit for bit as with XLA's defaults.
     import importlib
 
     import chex
 
     module = importlib.import_module("neatq_jax.genome.evolve")
+    defaults = {"xla_backend_optimization_level": 2,
+                "xla_cpu_use_fusion_emitters": True}  # the suite turns them off
     p = NeatParams(n_inputs=3, n_outputs=2, pop_size=24, n_max=10, c_max=20, s_max=8)
-    state = init(jax.random.key(0), p)
+    key = jax.random.key_data(jax.random.key(0))
+    born = init.lower(key, p)
+    state = born.compile(compiler_options=module.FAST_COMPILE)(key)
+    chex.assert_trees_all_equal(state, born.compile(compiler_options=defaults)(key))
     key = jax.random.key_data(jax.random.key(1))
     fit = jnp.linspace(0.0, 3.0, 24, dtype=jnp.float32)
     lowered = _tell.lower(state, fit, key, p)
     fast = lowered.compile(compiler_options=module.FAST_COMPILE)
-    full = lowered.compile(compiler_options={"xla_backend_optimization_level": 2})
+    full = lowered.compile(compiler_options=defaults)
     for g in range(3):
         fit = jax.random.uniform(jax.random.key(g), (24,)) * 5
         a, _ = fast(state, fit, key)
