@@ -197,10 +197,15 @@ def train_process(config: str, seed: int, cache: str, out: Path,
 
 
 def run_seeds(args) -> None:
-    """Each seed in a fresh process, cold then warm compilation cache."""
-    print(f"{'seed':>4} {'solved':>6} {'gen':>4} {'cold s':>7} {'warm s':>7} "
-          f"{'compile s (cold)':>16} {'s/gen':>6} {'M steps/s':>9}")
-    cold_t, warm_t = [], []
+    """Each seed in a fresh process, cold then warm compilation cache.
+
+    "to walk" is the cold process less the evaluation of the solution after
+    training (summary.json's ``evaluation_time_s``): process start to the end of
+    the generation that found the walk.
+    """
+    print(f"{'seed':>4} {'solved':>6} {'gen':>4} {'cold s':>7} {'to walk':>7} "
+          f"{'warm s':>7} {'compile s (cold)':>16} {'s/gen':>6} {'M steps/s':>9}")
+    times: dict[str, list[float]] = {"cold": [], "to walk (cold)": [], "warm": []}
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
             cache = str(Path(tmp) / f"cache{seed}")
@@ -208,18 +213,21 @@ def run_seeds(args) -> None:
                                  args.overrides)
             warm = train_process(args.config, seed, cache, Path(tmp) / f"w{seed}",
                                  args.overrides)
-            cold_t.append(cold["process_s"])
-            warm_t.append(warm["process_s"])
+            to_walk = cold["process_s"] - cold["evaluation_time_s"]
+            for name, value in zip(times, (cold["process_s"], to_walk,
+                                           warm["process_s"]), strict=True):
+                times[name].append(value)
             per_gen = ((cold["wall_time_s"] - cold["compile_time_s"])
                        / cold["generations_run"])
             print(f"{seed:>4} {str(cold['solved']):>6} "
                   f"{cold['generation_solved'] or '-':>4} {cold['process_s']:>7.1f} "
-                  f"{warm['process_s']:>7.1f} {cold['compile_time_s']:>16.1f} "
+                  f"{to_walk:>7.1f} {warm['process_s']:>7.1f} "
+                  f"{cold['compile_time_s']:>16.1f} "
                   f"{per_gen:>6.2f} {cold['env_steps_per_s'] / 1e6:>9.3f}")
-    for name, times in (("cold", cold_t), ("warm", warm_t)):
-        med = statistics.median(times)
-        print(f"median {name}: {med:.1f} s (range {min(times):.1f}-{max(times):.1f})"
-              f" -> {THESIS_S / med:.0f}x the thesis' 12 h 20 min")
+    for name, values in times.items():
+        med = statistics.median(values)
+        print(f"median {name}: {med:.1f} s (range {min(values):.1f}-"
+              f"{max(values):.1f}) -> {THESIS_S / med:.0f}x the thesis' 12 h 20 min")
 
 
 def main() -> None:

@@ -58,7 +58,8 @@ WALKER = [
     *("--seed", "2"),  # solves in generation 2
 ]
 OUTPUTS = ("summary.json", "solution.json", "trajectory.csv", "solving_episode.csv")
-WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s", "greedy_test_s"}
+WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s", "greedy_test_s",
+        "evaluation_time_s"}
 
 
 def _saved(step: int) -> Callable[[Path], bool]:

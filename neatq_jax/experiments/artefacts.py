@@ -17,6 +17,7 @@ rate of greedy episodes from perturbed starts).
 from __future__ import annotations
 
 import json
+import time
 from typing import Any
 
 import jax
@@ -223,7 +224,10 @@ def finish_neatq(program: Any, state: dict[str, Any], steps: int,
         summary["solving_episode"] = {**scoring.score(rows),
                                       "return": float(sol["return"]),
                                       "env_steps": int(sol["length"])}
+    # After training (not in wall_time_s): what the run costs beyond finding it.
+    t0 = time.perf_counter()
     summary.update(judge_network(genome, program, state["obs_stats"], run))
+    summary["evaluation_time_s"] = time.perf_counter() - t0
     busy = timing["wall_time_s"] - timing["compile_time_s"]
     summary["env_steps_per_s"] = totals["env_steps"] / max(busy, 1e-9)
     summary["thesis"] = program.setup.thesis

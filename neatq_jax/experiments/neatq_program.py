@@ -43,7 +43,7 @@ from neatq_jax.rundir import RunDir
 from neatq_jax.tasks import base
 
 WALL_TIME_FIELDS = ("wall_time_s", "compile_time_s", "env_steps_per_s",
-                    "greedy_test_s")
+                    "greedy_test_s", "evaluation_time_s")
 _TOTALS = ("env_steps", "episodes", "lane_steps", "nan_episodes", "greedy_episodes",
            "greedy_env_steps")
 
