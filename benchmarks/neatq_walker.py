@@ -3,7 +3,7 @@
     python benchmarks/neatq_walker.py --profile        # where a lane-step goes
     python benchmarks/neatq_walker.py --throughput     # whole generations vs physics
     python benchmarks/neatq_walker.py --seeds 0 1 2 3 4  # time to the first walk
-    python benchmarks/neatq_walker.py --compile       # the generation's compile
+    python benchmarks/neatq_walker.py --compile       # compile times
 
 ``--profile`` runs each phase of the engine's step alone on one selection group's
 lanes, on the population of generation ``--generation`` of a real run
@@ -11,16 +11,19 @@ lanes, on the population of generation ``--generation`` of a real run
 generations of the config (the first one compiles and is reported apart) and, in the
 same process, a physics-only loop of the same lanes, so their ratio survives machine
 noise. ``--seeds`` times ``neatq train CONFIG --seed N`` in a fresh process per seed,
-first with an empty (cold) compilation cache, then again with the warm cache.
+first with an empty (cold) compilation cache, then again with the warm cache, and
+the time to the walk (the cold process less the solution's evaluation after it).
 ``--compile`` traces, lowers and compiles the generation program with the
-compilation cache off (XLA options through ``XLA_FLAGS``), then runs
-``--generations`` generations with it.
+compilation cache off (XLA options through ``XLA_FLAGS``), runs ``--generations``
+generations with it, then compiles NEAT's ``init`` and ``tell`` with three option
+sets.
 The config is ``--config`` (default: the thesis comparison config).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import statistics
@@ -43,6 +46,9 @@ from _walker_profile import lane_sweep, profile  # noqa: E402
 
 from neatq_jax import experiments  # noqa: E402
 from neatq_jax.experiments.neatq_program import _run_groups  # noqa: E402
+
+# The module, not the function that neatq_jax.genome exports under that name.
+evolve = importlib.import_module("neatq_jax.genome.evolve")
 from neatq_jax.rundir import RunDir  # noqa: E402
 from neatq_jax.tasks import base  # noqa: E402
 from neatq_jax.training import train_config  # noqa: E402
@@ -169,6 +175,30 @@ def run_compile(args) -> None:
             break
     if wall:
         print(f"  generations 2-{gen}: {steps / wall / 1e6:.2f} M env-steps/s")
+    _neat_compile_times(program.neat)
+
+
+def _neat_compile_times(params) -> None:
+    """Compile time of NEAT's ``init`` and ``tell`` at the config's sizes, with the
+    options they use (``evolve.FAST_COMPILE``) and two others."""
+    options = {"FAST_COMPILE": evolve.FAST_COMPILE,
+               "level 0, fusion emitters": {"xla_backend_optimization_level": 0,
+                                            "xla_cpu_use_fusion_emitters": True},
+               "XLA defaults": {"xla_backend_optimization_level": 3,
+                                "xla_cpu_use_fusion_emitters": True}}
+    key = jax.random.key_data(jax.random.key(0))
+    born = evolve.init.lower(key, params)
+    state = born.compile()(key)
+    told = evolve._tell.lower(state, jnp.zeros(params.pop_size, jnp.float32), key,
+                              params)
+    for name, opts in options.items():
+        times = []
+        for lowered in (born, told):
+            t = time.perf_counter()
+            lowered.compile(compiler_options=opts)
+            times.append(time.perf_counter() - t)
+        print(f"  NEAT at pop {params.pop_size}, {name}: init compiles in "
+              f"{times[0]:.2f} s, tell in {times[1]:.2f} s")
 
 
 def run_seed(seed: int, lanes: int, overrides: list[str],
