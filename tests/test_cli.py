@@ -209,6 +209,8 @@ BAD_SETS = [
      "neat.weight_range: must be >= 0"),
     ("score", WALKER, "neatq.score=frozen", "one of 'learning', 'greedy'"),
     ("success", WALKER, "neatq.success=offline", "one of 'online', 'greedy'"),
+    ("trace decay", WALKER, "neatq.trace_decay=1.5",
+     "neatq.trace_decay: must be in [0.0, 1.0]"),
 ]
 
 
@@ -219,6 +221,16 @@ def test_bad_values_in_every_experiment(tmp_path, capsys, config, override, need
     assert cli.main(["train", str(config), "--set", override, "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and needle in err, err
+    assert not out.exists()
+
+
+def test_a_trace_with_the_autodiff_rule_is_one_line(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["train", str(WALKER), "--set", "neatq.trace_decay=0.5", "--set",
+            "neatq.td_update=autodiff", "--out", str(out)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and 'needs td_update = "seed"' in err, err
     assert not out.exists()
 
 

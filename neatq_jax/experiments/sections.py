@@ -118,6 +118,9 @@ def neatq_section(episodes_per_individual: int, lanes: int, *,
         "td_update": C.choice(e.td_update, NQ.TD_UPDATES, "TD update rule"),
         "autodiff_iters": C.integer(
             e.autodiff_iters, "unrolled relaxation steps for autodiff", lo=1),
+        "trace_decay": C.probability(
+            e.trace_decay, "λ of an eligibility trace for td_update = seed (0: "
+            "none, the listing)"),
         "lamarckian": C.boolean(
             e.lamarckian, "write learned weights into the genomes (false: Darwinian, "
             "the listing)"),
@@ -173,9 +176,14 @@ def observation_section(mode: str) -> dict[str, C.Field]:
 
 def validate_engine(cfg: C.Config, pop_size: int, has_success: bool) -> None:
     """Cross-field checks of ``[neatq]``: groups split the population and lanes;
-    a task without its own success test needs ``target_return``."""
+    a task without its own success test needs ``target_return``; a trace needs
+    the seed rule."""
     from neatq_jax.experiments.neatq_program import engine_config
 
+    q = cfg["neatq"]
+    if q["trace_decay"] and q["td_update"] != "seed":
+        raise C.ConfigError("neatq.trace_decay: an eligibility trace needs "
+                            f"td_update = \"seed\", not {q['td_update']!r}")
     try:
         engine_config(cfg).check_groups(pop_size)
     except ValueError as err:

@@ -188,12 +188,14 @@ def _learn(s: Setup, lanes: Lanes, indiv: Individuals, q: jax.Array
         do_update = do_update & ~lanes.pending_terminal
     nets = LaneNets(lanes.w, lanes.mask, s.kinds[safe], s.iters[safe], s.hidden[safe])
     out_slot = s.neat.n_inputs + 1 + lanes.credited
-    w_upd, change = s.rule.update(
+    w_upd, change, memo = s.rule.update(
         nets, lanes.memo, TDError(out_slot, target / c, alpha, delta), s.hp
     )
     w_bound = lanes.w_bound + jnp.where(do_update, change, 0.0)
     lanes = lanes._replace(
         w=where_lanes(do_update, w_upd, lanes.w),
+        memo=jax.tree.map(lambda a, b: where_lanes(do_update, a, b), memo,
+                          lanes.memo),
         w_bound=w_bound,
         pending=lanes.pending & ~do_update,
     )
@@ -245,7 +247,7 @@ def _act(s: Setup, lanes: Lanes, fwd: Forward, y_out: jax.Array, q: jax.Array,
         pending=jnp.where(acting, ~bad, lanes.pending),
         pending_terminal=jnp.where(acting, terminated, lanes.pending_terminal),
         reward=jnp.where(acting, reward, lanes.reward),
-        memo=jax.tree.map(sel, s.rule.init(fwd), lanes.memo),
+        memo=jax.tree.map(sel, s.rule.init(fwd, lanes.memo), lanes.memo),
         credited=jnp.where(acting, credited, lanes.credited),
         y_credited=jnp.where(
             acting, jnp.take_along_axis(y_out, credited[:, None], 1)[:, 0],
@@ -298,6 +300,9 @@ def _switch(s: Setup, lanes: Lanes, indiv: Individuals, started: jax.Array,
     new_ind = s.choose(indiv.stats, lanes.ind < 0, started, s.hp)
     obs0, env0 = _reset_lanes(s, jax.random.fold_in(s.key_resets, k))
     lanes, indiv, n_started = start_lanes(lanes, indiv, new_ind, obs0, env0, s.masks)
+    if s.rule.carries:  # a new episode's eligibility trace starts at zero
+        lanes = lanes._replace(memo=jax.tree.map(
+            lambda m: where_lanes(new_ind >= 0, jnp.zeros_like(m), m), lanes.memo))
     counts = counts._replace(
         episodes=counts.episodes + fin,
         nan_episodes=counts.nan_episodes + nans,
@@ -359,7 +364,7 @@ def _init_carry(s: Setup, w_all: jax.Array, k_first: jax.Array) -> Carry:
     obs0, env0 = _reset_lanes(s, k_first)
     proto = jax.tree.map(lambda x: x[0], env0)
     memo = s.rule.init(Forward(jnp.zeros((s.n_lanes, s.neat.n_inputs), jnp.float32),
-                               jnp.zeros((s.n_lanes, n_nodes), jnp.float32)))
+                               jnp.zeros((s.n_lanes, n_nodes), jnp.float32)), None)
     trace_shape = (s.spec.max_steps, len(s.spec.trace_fields))
     lanes = empty_lanes(s.n_lanes, proto, s.spec.n_obs, n_nodes, memo, trace_shape)
     indiv = Individuals(w_all, selection.empty_stats(p_size))
@@ -388,7 +393,8 @@ def _setup(pop: Population, key: jax.Array, hp: Hyper, task: Any, params: Any,
                                      p_size, n_lanes, cfg.ie_seed_formula)
     s = Setup(
         task=task, params=params, spec=spec, cfg=cfg, neat=neat, hp=hp,
-        rule=make_rule(cfg.td_update, cfg.autodiff_iters, neat.no_change_threshold),
+        rule=make_rule(cfg.td_update, cfg.autodiff_iters, neat.no_change_threshold,
+                       cfg.trace_decay),
         choose=choose, scaling=scaling, obs_stats=obs_stats, n_lanes=n_lanes,
         masks=jax.vmap(enabled_mask)(pop),
         kinds=pop.node_kind,

@@ -30,7 +30,8 @@ class EngineConfig:
       individual);
     - ``groups``: selection groups (:mod:`.engine`);
     - ``td_update``: the TD rule (:mod:`.td`), ``autodiff_iters`` its unrolled
-      relaxation length;
+      relaxation length, ``trace_decay`` λ of the seed rule's eligibility trace
+      (0: none, the listing);
     - ``lamarckian``: learned weights are written into the genomes (inherited);
       False (Darwinian, the listing) keeps the evolved weights;
     - ``output_scale``: c, Q = c · network outputs (static: XLA folds a constant
@@ -49,6 +50,7 @@ class EngineConfig:
     episodes_per_individual: int = 20
     td_update: str = "seed"
     autodiff_iters: int = 32
+    trace_decay: float = 0.0  # λ of the seed rule's eligibility trace (0: none)
     lamarckian: bool = False
     output_scale: float = 10.0  # c: Q = c · outputs
     success: str = "online"

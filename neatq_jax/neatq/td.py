@@ -2,15 +2,22 @@
 
 A rule is a pair of pure functions in the optax style (:class:`TDRule`):
 
-- ``init(forward) -> memo``: what the rule keeps of a step's forward pass for the
-  update of the transition that step starts (a NamedTuple of ``[L, ...]`` arrays);
-- ``update(net, memo, error, hp) -> (w, bound)``: the lanes' new dense weights
-  and an upper bound on each lane's largest |Δw| (the engine adds it to a bound on
-  |w| instead of scanning every weight for NaN/inf).
+- ``init(forward, memo) -> memo``: what the rule keeps of a step's forward pass
+  for the update of the transition that step starts (a NamedTuple of ``[L, ...]``
+  arrays), given what it kept before (``None`` when the lanes are created);
+- ``update(net, memo, error, hp) -> (w, bound, memo)``: the lanes' new dense
+  weights, an upper bound on each lane's largest |Δw| (the engine adds it to a
+  bound on |w| instead of scanning every weight for NaN/inf), and the memo after
+  the update.
+
+A lane starts every episode with a zero memo, so a rule may carry state across an
+episode's steps (``carries``: the engine then zeroes it at each start).
 
 :func:`seed_rule` is the thesis' backprop (listing ``backpropagation``),
-:func:`autodiff_rule` the semi-gradient of ½(target/c − y_a)² through an unrolled
-relaxation, applied with optax SGD. :func:`make_rule` picks one by name, once.
+:func:`trace_rule` the same gradient with an accumulating eligibility trace
+(naive Q(λ)), :func:`autodiff_rule` the semi-gradient of ½(target/c − y_a)²
+through an unrolled relaxation, applied with optax SGD. :func:`make_rule` picks
+one, once.
 """
 
 from __future__ import annotations
@@ -55,14 +62,24 @@ class TDError(NamedTuple):
 class TDRule(NamedTuple):
     """A TD rule as an ``init``/``update`` pair (see the module docstring)."""
 
-    init: Callable[[Forward], Any]
-    update: Callable[[LaneNets, Any, TDError, Hyper], tuple[jax.Array, jax.Array]]
+    init: Callable[[Forward, Any], Any]
+    update: Callable[[LaneNets, Any, TDError, Hyper],
+                     tuple[jax.Array, jax.Array, Any]]
+    carries: bool = False  # the memo holds state across an episode's steps
 
 
 class SeedMemo(NamedTuple):
     """The seed rule needs the node outputs at the transition's first state."""
 
     y: jax.Array  # [L, N]
+
+
+class TraceMemo(NamedTuple):
+    """The trace rule: the node outputs at the transition's first state and the
+    lanes' eligibility traces."""
+
+    y: jax.Array  # [L, N]
+    trace: jax.Array  # [L, N, N], zero off the enabled links
 
 
 class AutodiffMemo(NamedTuple):
@@ -91,6 +108,22 @@ def seed_update(
     enabled links only. Returns the new ``w`` (other entries unchanged) and
     ``[B]`` bounds on each lane's largest |Δw| (NaN if the update is not finite).
     """
+    grad, g = seed_gradient(w, y_old, out_slot, delta, num_hidden)
+    bound = learning_rate * jnp.max(jnp.abs(y_old), -1) * jnp.max(jnp.abs(g), -1)
+    return jnp.where(mask, w + learning_rate * grad, w), bound
+
+
+def seed_gradient(
+    w: jax.Array,
+    y_old: jax.Array,
+    out_slot: jax.Array,
+    delta: jax.Array,
+    num_hidden: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """The backprop rule's step direction ``[B, N, N]`` before the factor N (and the
+    spread error times the sigmoid's slope, ``g [B, N]``); shapes as
+    :func:`seed_update`. It is linear in ``delta``: with ``delta = 1`` it is the
+    rule's gradient of the credited output y_a."""
     b, n = w.shape[0], w.shape[-1]
     rows = jnp.arange(b)
     is_out = jnp.arange(n)[None, :] == out_slot[:, None]
@@ -106,22 +139,50 @@ def seed_update(
     # The loop is not vmapped, so its trip count is the batch's largest need.
     d = jax.lax.fori_loop(0, jnp.max(num_hidden) + 1, spread, d)
     g = d * y_old * (1.0 - y_old)
-    grad = y_old[:, :, None] * g[:, None, :]
-    bound = learning_rate * jnp.max(jnp.abs(y_old), -1) * jnp.max(jnp.abs(g), -1)
-    return jnp.where(mask, w + learning_rate * grad, w), bound
+    return y_old[:, :, None] * g[:, None, :], g
 
 
 def seed_rule() -> TDRule:
     """The listing's backprop rule (``td_update = "seed"``)."""
 
-    def init(forward: Forward) -> SeedMemo:
+    def init(forward: Forward, _memo: Any) -> SeedMemo:
         return SeedMemo(forward.y)
 
     def update(nets: LaneNets, memo: SeedMemo, err: TDError, hp: Hyper):
-        return seed_update(nets.w, nets.mask, memo.y, err.out_slot, err.delta,
-                           nets.num_hidden, hp.learning_rate)
+        w, bound = seed_update(nets.w, nets.mask, memo.y, err.out_slot, err.delta,
+                               nets.num_hidden, hp.learning_rate)
+        return w, bound, memo
 
     return TDRule(init, update)
+
+
+def trace_rule(trace_decay: float) -> TDRule:
+    """The backprop rule with an accumulating eligibility trace (``td_update =
+    "seed"`` with ``trace_decay`` λ > 0; naive Q(λ): exploration does not cut it).
+
+    Per transition: e ← γλ e + ∇y_a (the seed rule's gradient, on enabled links),
+    then w ← w + N δ e, with δ = α (target / c − y_a) as in the seed rule. With
+    λ = 0 this is the seed rule.
+    """
+
+    def init(forward: Forward, memo: TraceMemo | None) -> TraceMemo:
+        y = forward.y
+        if memo is None:
+            return TraceMemo(y, jnp.zeros((*y.shape, y.shape[-1]), y.dtype))
+        return memo._replace(y=y)
+
+    def update(nets: LaneNets, memo: TraceMemo, err: TDError, hp: Hyper):
+        ones = jnp.ones_like(err.delta)
+        grad, _ = seed_gradient(nets.w, memo.y, err.out_slot, ones, nets.num_hidden)
+        dtype = nets.w.dtype
+        decay = jnp.asarray(hp.gamma, dtype) * trace_decay
+        trace = jnp.where(nets.mask, decay * memo.trace + grad, 0.0)
+        step = (jnp.asarray(hp.learning_rate, dtype) * err.delta)[:, None, None]
+        bound = jnp.abs(step[:, 0, 0]) * jnp.max(jnp.abs(trace), (-2, -1))
+        w = jnp.where(nets.mask, nets.w + step * trace, nets.w)
+        return w, bound, memo._replace(trace=trace)
+
+    return TDRule(init, update, carries=True)
 
 
 def relax_unrolled(
@@ -185,7 +246,7 @@ def autodiff_update(
 def autodiff_rule(iters: int, no_change_threshold: float) -> TDRule:
     """``td_update = "autodiff"``: :func:`autodiff_update` on every lane."""
 
-    def init(forward: Forward) -> AutodiffMemo:
+    def init(forward: Forward, _memo: Any) -> AutodiffMemo:
         return AutodiffMemo(forward.obs)
 
     def update(nets: LaneNets, memo: AutodiffMemo, err: TDError, hp: Hyper):
@@ -197,16 +258,19 @@ def autodiff_rule(iters: int, no_change_threshold: float) -> TDRule:
                           nets.max_iters, err.out_slot, err.target_over_c, err.alpha)
         # The whole step's |Δw| is unknown without a pass over w: bound |w| itself.
         change = jnp.max(jnp.abs(w - nets.w), (-2, -1))
-        return w, change
+        return w, change, memo
 
     return TDRule(init, update)
 
 
-def make_rule(td_update: str, autodiff_iters: int, no_change_threshold: float
-              ) -> TDRule:
-    """The TD rule named by ``td_update`` (``"seed"`` or ``"autodiff"``)."""
+def make_rule(td_update: str, autodiff_iters: int, no_change_threshold: float,
+              trace_decay: float = 0.0) -> TDRule:
+    """The TD rule named by ``td_update`` (``"seed"`` or ``"autodiff"``); the seed
+    rule with ``trace_decay`` λ > 0 is :func:`trace_rule`."""
+    if trace_decay and td_update != "seed":
+        raise ValueError("trace_decay > 0 needs td_update = 'seed'")
     if td_update == "seed":
-        return seed_rule()
+        return trace_rule(trace_decay) if trace_decay else seed_rule()
     if td_update == "autodiff":
         return autodiff_rule(autodiff_iters, no_change_threshold)
     raise ValueError(f"unknown td_update {td_update!r}")

@@ -181,6 +181,25 @@ def test_autodiff_generation_learns_as_the_seed_rule_without_hidden_nodes():
     np.testing.assert_allclose(learned["autodiff"], learned["seed"], atol=1e-5)
 
 
+def test_eligibility_traces_start_at_zero_each_episode_and_act_within_one():
+    """With one-step episodes a trace never outlives its first transition, so
+    λ = 0.9 learns as the seed rule; on the pendulum's long episodes it does not."""
+    learned = {}
+    for task, neat in ((Lottery(), TOY_NEAT), (PEND, PEND_NEAT)):
+        for decay in (0.0, 0.9):
+            cfg = NQ.EngineConfig(selection="uniform", episodes_per_individual=3,
+                                  trace_decay=decay)
+            pop, res = generation(cfg, task, neat, epsilon=0.3, learning_rate=0.5)
+            learned[type(task).__name__, decay] = np.asarray(res.weights)
+            assert np.isfinite(learned[type(task).__name__, decay]).all()
+    w0 = np.asarray(jax.vmap(G.dense_weights)(pop))
+    np.testing.assert_allclose(learned["Lottery", 0.9], learned["Lottery", 0.0],
+                               rtol=1e-5, atol=1e-6)
+    assert np.abs(learned["PendulumTask", 0.0] - w0).max() > 1e-3
+    assert np.abs(learned["PendulumTask", 0.9] - learned["PendulumTask", 0.0]
+                  ).max() > 1e-3
+
+
 @pytest.mark.parametrize("poison", ["obs", "reward", "weights"])
 def test_nonfinite_episodes_score_zero_are_counted_and_never_reach_weights(poison):
     # About half the episodes (reset draw < 0.5) turn NaN/inf at step 2; for

@@ -108,14 +108,52 @@ def test_rules_are_init_update_pairs_and_agree_without_hidden_nodes():
     err = td.TDError(slot, target, alpha, alpha * (target - y_a))
     hp = NQ.hyper(learning_rate=0.5)
     steps = {}
-    for name in ("seed", "autodiff"):
-        rule = td.make_rule(name, 16, 1e-6)
-        memo = rule.init(td.Forward(obs, y))
-        steps[name], bound = rule.update(nets, memo, err, hp)
-        chex.assert_shape(steps[name], w.shape)
-        assert np.all(np.asarray(bound) >= np.asarray(jnp.max(jnp.abs(steps[name] - w),
+    # The trace rule's first transition (its trace starts at zero) is the seed rule.
+    for name, decay in (("seed", 0.0), ("autodiff", 0.0), ("seed", 0.9)):
+        rule = td.make_rule(name, 16, 1e-6, decay)
+        memo = rule.init(td.Forward(obs, y), None)
+        w_new, bound, _ = rule.update(nets, memo, err, hp)
+        steps[name if not decay else "trace"] = w_new
+        chex.assert_shape(w_new, w.shape)
+        assert np.all(np.asarray(bound) >= np.asarray(jnp.max(jnp.abs(w_new - w),
                                                              (-2, -1))) * 0.999)
     assert not np.allclose(np.asarray(steps["seed"]), np.asarray(w))
     np.testing.assert_allclose(steps["seed"], steps["autodiff"], rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(steps["seed"], steps["trace"], rtol=1e-6, atol=1e-7)
     with pytest.raises(ValueError, match="unknown td_update"):
         td.make_rule("adam", 16, 1e-6)
+    with pytest.raises(ValueError, match="needs td_update"):
+        td.make_rule("autodiff", 16, 1e-6, 0.5)
+
+
+def test_trace_rule_adds_the_decayed_earlier_gradients():
+    """e ← γλ e + ∇y_a, w ← w + N δ e: a second transition's step is the seed rule's
+    plus N δ₂ γλ times the first transition's gradient (by hand, float64)."""
+    with jax.enable_x64(True):
+        genome = G.make_genome(SMALL, [10], GENES)
+        w0 = G.dense_weights(genome).astype(jnp.float64)[None]
+        mask = NQ.enabled_mask(genome)[None]
+        nets = td.LaneNets(w0, mask, genome.node_kind[None],
+                           G.max_iterations(genome)[None], jnp.array([1]))
+        y1 = jnp.asarray([[0.3, -0.6, 1.0, 0.7, 0.55, 0.4, 0.0, 0.0]], jnp.float64)
+        y2 = jnp.asarray([[-0.2, 0.8, 1.0, 0.6, 0.35, 0.5, 0.0, 0.0]], jnp.float64)
+        slot, lr, gamma, decay = jnp.array([3]), 0.5, 0.9, 0.8
+        hp = NQ.hyper(learning_rate=lr, gamma=gamma)
+        rule = td.make_rule("seed", 16, 1e-6, decay)
+
+        def err(delta):
+            d = jnp.asarray([delta], jnp.float64)
+            return td.TDError(slot, d, d, d)
+
+        memo = rule.init(td.Forward(None, y1), None)
+        w1, _, memo = rule.update(nets, memo, err(0.3), hp)
+        memo = rule.init(td.Forward(None, y2), memo)
+        w2, bound, memo = rule.update(nets._replace(w=w1), memo, err(-0.2), hp)
+        first, _ = td.seed_gradient(w0, y1, slot, jnp.ones(1), jnp.array([1]))
+        seed2, _ = td.seed_update(w1, mask, y2, slot, jnp.asarray([-0.2]),
+                                  jnp.array([1]), lr)
+        want = jnp.where(mask, seed2 + lr * -0.2 * gamma * decay * first, w1)
+        np.testing.assert_allclose(np.asarray(w2), np.asarray(want), atol=1e-12)
+        assert not np.allclose(np.asarray(want), np.asarray(seed2))  # λ mattered
+        assert float(bound[0]) >= float(jnp.max(jnp.abs(w2 - w1))) * 0.999
+        assert np.all(np.asarray(memo.trace)[~np.asarray(mask)] == 0.0)
