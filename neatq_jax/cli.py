@@ -21,7 +21,7 @@ import os
 import sys
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -458,6 +458,19 @@ def enable_compilation_cache() -> str | None:
     return path
 
 
+def quiet_closed_loops(hook: Callable[[Any], None]) -> Callable[[Any], None]:
+    """``hook`` without the "Event loop is closed" RuntimeErrors that orbax's
+    storage callbacks raise when they arrive after a failed save has closed its
+    event loop (the failure itself is reported in one line)."""
+
+    def quiet(unraisable: Any) -> None:
+        err = unraisable.exc_value
+        if not (isinstance(err, RuntimeError) and str(err) == "Event loop is closed"):
+            hook(unraisable)
+
+    return quiet
+
+
 def console_main() -> None:
     """The ``neatq`` console script: :func:`main` with the compilation cache on.
 
@@ -472,6 +485,7 @@ def console_main() -> None:
     # just means compiling again; JAX warns about each.
     warnings.filterwarnings("ignore", message=".*persistent compilation cache",
                             category=UserWarning)
+    sys.unraisablehook = quiet_closed_loops(sys.unraisablehook)
     enable_compilation_cache()
     code = main()
     if code:

@@ -9,6 +9,7 @@ import errno
 import os
 import subprocess
 import sys
+from typing import NamedTuple
 
 import orbax.checkpoint as ocp
 import pytest
@@ -22,6 +23,7 @@ from faults._common import (
     assert_same_run,
     neatq,
 )
+from neatq_jax import cli
 
 FULL = os.strerror(errno.ENOSPC)
 
@@ -167,3 +169,18 @@ def test_the_console_prints_one_line_when_files_cannot_grow(capped_console):
     out, err = capped_console.communicate(timeout=300)
     assert_one_line(Outcome(capped_console.returncode, out, err),
                     "cannot write checkpoint 1", os.strerror(errno.EFBIG))
+
+
+def test_the_console_drops_closed_loop_noise_of_a_failed_save_only():
+    """orbax's storage callbacks can arrive after a failed save closed its event
+    loop; the console drops those RuntimeErrors and passes every other one on."""
+    seen = []
+    hook = cli.quiet_closed_loops(lambda u: seen.append(u.exc_value))
+
+    class Unraisable(NamedTuple):
+        exc_value: BaseException
+
+    hook(Unraisable(RuntimeError("Event loop is closed")))
+    other = RuntimeError("something else")
+    hook(Unraisable(other))
+    assert seen == [other]
