@@ -255,12 +255,11 @@ def test_cli_sets_host_devices_before_jax(value, rc, needle):
 def test_console_runs_keep_a_compilation_cache(tmp_path):
     # `neatq` keeps compiled programs in NEATQ_CACHE_DIR, by default under
     # XDG_CACHE_HOME; an empty NEATQ_CACHE_DIR turns the cache off.
-    # Backend level 0 without the suite's other fast flag: only programs that take
-    # 0.5 s or more to compile are cached, and with the fusion emitters off too the
-    # tabular programs can compile faster than that (about 0.9 s here at level 0).
+    # XLA's default flags, not the suite's fast ones: only programs that take
+    # 0.5 s or more to compile are cached, and at backend level 0 the tabular
+    # programs compile in about that (the test failed at level 0 on a clean clone).
     base = {k: v for k, v in os.environ.items()
-            if k not in ("JAX_COMPILATION_CACHE_DIR", "NEATQ_CACHE_DIR")}
-    base["XLA_FLAGS"] = "--xla_backend_optimization_level=0"
+            if k not in ("JAX_COMPILATION_CACHE_DIR", "NEATQ_CACHE_DIR", "XLA_FLAGS")}
     cases = [
         ({"NEATQ_CACHE_DIR": str(tmp_path / "own")}, tmp_path / "own"),
         ({"XDG_CACHE_HOME": str(tmp_path / "xdg")}, tmp_path / "xdg/neatq_jax/xla"),
