@@ -41,3 +41,10 @@ def print_machine() -> None:
     """Print :func:`machine_info` as one line."""
     info = machine_info()
     print("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()))
+
+
+def own_cache_env() -> dict[str, str]:
+    """This environment without a JAX compilation cache of its own, so that
+    ``NEATQ_CACHE_DIR`` decides, as for a user (else "cold" could be warm)."""
+    return {k: v for k, v in os.environ.items()
+            if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE"))}

@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import print_machine  # noqa: E402
+from _machine import own_cache_env, print_machine  # noqa: E402
 from _walker_profile import lane_sweep, profile  # noqa: E402
 
 from neatq_jax import experiments  # noqa: E402
@@ -213,7 +213,7 @@ def train_process(config: str, seed: int, cache: str, out: Path,
                   overrides: list[str] = ()) -> dict:
     """``neatq train`` in a fresh process with the compilation cache ``cache``;
     its summary, with the whole process's wall time as ``process_s``."""
-    env = {**os.environ, "NEATQ_CACHE_DIR": cache}
+    env = {**own_cache_env(), "NEATQ_CACHE_DIR": cache}
     sets = [x for o in overrides for x in ("--set", o)]
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "neatq_jax.cli", "train", config,

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -24,7 +23,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import print_machine  # noqa: E402
+from _machine import own_cache_env, print_machine  # noqa: E402
 
 
 def _train(config: str, out: Path, processes: int, sets: list[str],
@@ -59,7 +58,7 @@ def main() -> None:
     # Short enough not to solve (the thesis walker solves after 8+ generations).
     sets = [f"neatq.generations={args.generations}", *args.sets]
     with tempfile.TemporaryDirectory(prefix="neatq-processes-") as tmp:
-        env = {**os.environ, "NEATQ_CACHE_DIR": str(Path(tmp) / "xla")}
+        env = {**own_cache_env(), "NEATQ_CACHE_DIR": str(Path(tmp) / "xla")}
         rows, reference = [], None
         for n in args.processes:
             _train(args.config, Path(tmp) / f"warm{n}", n, sets, env)  # compiles

@@ -1,8 +1,8 @@
 """Test-wide JAX settings: strict dtype and rank promotion, as equinox's tests do.
 
 Silent broadcasting or float64 upcasts in padded tensors then fail loudly. The
-``neatq`` subprocesses that tests start keep their compilation cache in a
-temporary directory, not in the user's ``~/.cache``.
+tests and the ``neatq`` subprocesses they start share one compilation cache in a
+temporary directory, not the user's ``~/.cache``.
 """
 
 import os
@@ -23,12 +23,20 @@ os.environ["XLA_FLAGS"] = (
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+# One compilation cache for the whole session: both xdist workers (they inherit
+# the controller's environment) and every `neatq` subprocess a test starts use it,
+# so a program one of them compiled is loaded by the rest. The subprocesses keep
+# every program (JAX reads these variables; `neatq` then leaves the cache alone):
+# most tests start `neatq` on the same few smoke configs, whose programs compile in
+# well under `neatq`'s own 0.5 s threshold. A test that needs a cold or a
+# `neatq`-managed cache removes JAX_COMPILATION_CACHE_DIR from its environment.
 os.environ.setdefault(
-    "NEATQ_CACHE_DIR", tempfile.mkdtemp(prefix="neatq-test-xla-cache-")
-)
-# Both xdist workers (they inherit the controller's environment) and every `neatq`
-# subprocess share that cache, so a program compiled by one is loaded by the rest.
-jax.config.update("jax_compilation_cache_dir", os.environ["NEATQ_CACHE_DIR"])
+    "JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="neatq-test-xla-cache-"))
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+# The test process itself compiles hundreds of tiny programs that nobody else
+# runs: only the larger ones are worth writing.
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 

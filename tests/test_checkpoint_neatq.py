@@ -1,8 +1,8 @@
 """Checkpoint and resume of NEAT+Q runs (issue 6): kill, signal, solved runs.
 
-Every run is a real ``neatq train`` subprocess. They share a JAX persistent
-compilation cache (in .pytest_cache), so at most the two reference runs pay the
-~15 s compile; the stopped runs and the resumes start in a few seconds.
+Every run is a real ``neatq train`` subprocess. They share the session's JAX
+compilation cache (conftest), so at most the two reference runs pay the compile;
+the stopped runs and the resumes start in a few seconds.
 
 - pendulum: the smoke config for 5 generations (it does not solve). One run is
   killed with SIGKILL at a generation boundary, resumed, killed again in the
@@ -168,19 +168,10 @@ class Runs(NamedTuple):
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory, request) -> Runs:
+def runs(tmp_path_factory) -> Runs:
     """The two reference runs, then every scenario, concurrently (2 cores)."""
     base = tmp_path_factory.mktemp("neatq_runs")
-    # Kept in .pytest_cache between sessions: later sessions skip even the
-    # reference compiles (entries are keyed by program, jax version and flags).
-    cache = getattr(request.config, "cache", None)
-    compiled = cache.mkdir("jax_compilation_cache") if cache else base / "jax_cache"
-    env = dict(
-        os.environ,
-        JAX_COMPILATION_CACHE_DIR=str(compiled),
-        JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-        JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
-    )
+    env = dict(os.environ)  # with the session's compilation cache (conftest)
     with ThreadPoolExecutor(4) as pool:
         refs = {
             name: pool.submit(

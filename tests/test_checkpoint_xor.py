@@ -106,12 +106,7 @@ class Runs(NamedTuple):
 def runs(tmp_path_factory) -> Runs:
     """The reference run, then the killed and resumed one."""
     base = tmp_path_factory.mktemp("xor_runs")
-    env = dict(
-        os.environ,
-        JAX_COMPILATION_CACHE_DIR=str(base / "jax_cache"),
-        JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-        JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
-    )
+    env = dict(os.environ)  # with the session's compilation cache (conftest)
     reference, run = base / "reference", base / "kills"
     ref = _session([*CONFIG, "--out", str(reference)], reference,
                    base / "reference.log", None, env)  # fmt: skip

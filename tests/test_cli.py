@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import pytest
 
 from neatq_jax import cli
@@ -253,28 +254,52 @@ def test_cli_sets_host_devices_before_jax(value, rc, needle):
 
 
 def test_console_runs_keep_a_compilation_cache(tmp_path):
-    # `neatq` keeps compiled programs in NEATQ_CACHE_DIR, by default under
-    # XDG_CACHE_HOME; an empty NEATQ_CACHE_DIR turns the cache off.
+    # A real console run writes compiled programs into NEATQ_CACHE_DIR.
     # XLA's default flags, not the suite's fast ones: only programs that take
     # 0.5 s or more to compile are cached, and at backend level 0 the tabular
     # programs compile in about that (the test failed at level 0 on a clean clone).
     base = {k: v for k, v in os.environ.items()
             if k not in ("JAX_COMPILATION_CACHE_DIR", "NEATQ_CACHE_DIR", "XLA_FLAGS")}
-    cases = [
-        ({"NEATQ_CACHE_DIR": str(tmp_path / "own")}, tmp_path / "own"),
-        ({"XDG_CACHE_HOME": str(tmp_path / "xdg")}, tmp_path / "xdg/neatq_jax/xla"),
-        ({"NEATQ_CACHE_DIR": "", "XDG_CACHE_HOME": str(tmp_path / "off")}, None),
-    ]
-    for i, (extra, cache) in enumerate(cases):
-        out = tmp_path / f"run{i}"
-        cmd = [sys.executable, "-m", "neatq_jax.cli", "train", str(SMOKE), "--out",
-               str(out), "--quiet", "--no-report", "--set", "qlearning.episodes=300",
-               "--set", "qlearning.chunk_episodes=300"]
-        done = subprocess.run(cmd, env={**base, **extra}, capture_output=True,
-                              text=True, timeout=300)
-        assert done.returncode == 0, done.stderr
-        assert (out / "summary.json").is_file()
-        if cache is None:
-            assert not (tmp_path / "off").exists()
+    out, cache = tmp_path / "run", tmp_path / "own"
+    cmd = [sys.executable, "-m", "neatq_jax.cli", "train", str(SMOKE), "--out",
+           str(out), "--quiet", "--no-report", "--set", "qlearning.episodes=300",
+           "--set", "qlearning.chunk_episodes=300"]
+    done = subprocess.run(cmd, env={**base, "NEATQ_CACHE_DIR": str(cache)},
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert (out / "summary.json").is_file()
+    assert any(cache.iterdir()), cache
+
+
+@pytest.mark.parametrize("env, where", [
+    ({"NEATQ_CACHE_DIR": "own"}, "own"),
+    ({"XDG_CACHE_HOME": "xdg"}, "xdg/neatq_jax/xla"),
+    ({"HOME": "home"}, "home/.cache/neatq_jax/xla"),
+    ({"NEATQ_CACHE_DIR": "", "XDG_CACHE_HOME": "off"}, None),  # turned off
+    ({"JAX_COMPILATION_CACHE_DIR": "users", "NEATQ_CACHE_DIR": "own"}, "users"),
+])
+def test_the_compilation_cache_directory_follows_the_environment(
+        tmp_path, monkeypatch, env, where):
+    # The console's choice of directory (the run above checks it gets entries).
+    for key in ("JAX_COMPILATION_CACHE_DIR", "NEATQ_CACHE_DIR", "XDG_CACHE_HOME"):
+        monkeypatch.delenv(key, raising=False)
+    for key, value in env.items():
+        monkeypatch.setenv(key, str(tmp_path / value) if value else "")
+    before = (jax.config.jax_compilation_cache_dir,
+              jax.config.jax_persistent_cache_min_compile_time_secs)
+    try:
+        got = cli.enable_compilation_cache()
+        want = None if where is None else str(tmp_path / where)
+        assert got == want
+        if "JAX_COMPILATION_CACHE_DIR" in env:  # the user's own: left to JAX
+            assert jax.config.jax_compilation_cache_dir == before[0]
+            assert not (tmp_path / "own").exists()
+        elif want is not None:
+            assert jax.config.jax_compilation_cache_dir == want
+            assert Path(want).is_dir()
         else:
-            assert any(cache.iterdir()), cache
+            assert jax.config.jax_compilation_cache_dir == before[0]
+            assert not (tmp_path / "off").exists()
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])

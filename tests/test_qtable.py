@@ -2,7 +2,6 @@
 
 import json
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _env import env_with_host_devices
 
 from neatq_jax import qtable as Q
 from neatq_jax.experiments import pendulum_qtable as exp
@@ -243,8 +243,7 @@ def test_learners_split_over_two_devices_equal_one_device(tmp_path):
     smoke = Path(__file__).resolve().parents[1] / "configs" / "smoke_qtable.toml"
     runs = {}
     for n in (1, 2):
-        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-        env["NEATQ_HOST_DEVICES"] = str(n)
+        env = {**env_with_host_devices(), "NEATQ_HOST_DEVICES": str(n)}
         out = tmp_path / f"dev{n}"
         cmd = [sys.executable, "-m", "neatq_jax.cli", "train", str(smoke), "--out",
                str(out), "--no-report"]

@@ -39,6 +39,12 @@ def _no_report(argv: list[str]) -> list[str]:
     return argv + ["--no-report"] if argv[:1] == ["train"] else argv
 
 
+def no_session_cache() -> dict[str, str]:
+    """This process's environment without the session's compilation cache
+    (conftest), for a ``neatq`` process that must manage or skip its own."""
+    return {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+
+
 def neatq(capsys, *argv: str | Path) -> Outcome:
     """``neatq ARGV`` in this process (``train`` with ``--no-report``)."""
     capsys.readouterr()

@@ -22,6 +22,7 @@ from faults._common import (
     assert_same_run,
     copy_run,
     neatq,
+    no_session_cache,
     snapshot,
 )
 from neatq_jax import runlock
@@ -85,7 +86,7 @@ def compiling_ctrl_c(tmp_path_factory):
     proc = subprocess.Popen(
         [sys.executable, "-m", "neatq_jax.cli", "train", str(SMOKE_XOR), "--out",
          str(run), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-        text=True, env={**os.environ, "NEATQ_CACHE_DIR": ""})
+        text=True, env={**no_session_cache(), "NEATQ_CACHE_DIR": ""})
     # 0.5 s after config.toml: into XorProgram.initial_state's compiles.
     yield from _interrupted(run, proc, "config.toml", (0.5,))
 

@@ -22,6 +22,7 @@ from faults._common import (
     assert_one_line,
     assert_same_run,
     neatq,
+    no_session_cache,
 )
 from neatq_jax import cli
 
@@ -158,7 +159,7 @@ def capped_console(tmp_path_factory):
         [sys.executable, "-c", CAPPED, "20000", "train", str(SMOKE_QTABLE), "--out",
          str(base / "run"), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "NEATQ_CACHE_DIR": str(base / "cache")})
+        env={**no_session_cache(), "NEATQ_CACHE_DIR": str(base / "cache")})
     yield proc
     if proc.poll() is None:
         proc.kill()

@@ -1,7 +1,6 @@
 """The NEAT+Q engine (neatq_jax.neatq.engine): whole generations, on the pendulum
 and on the toy tasks of tests/_tasks.py."""
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _env import env_with_host_devices
 from _listing import listing_ie
 from _tasks import Bandit, Coin, Lottery, Params, Poisoned, biased_population
 
@@ -97,7 +97,7 @@ def test_bad_groups_are_refused(pop, lanes, groups, message):
 def test_two_devices_equal_one(tmp_path):
     out = {}
     for n in (1, 2):
-        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}"}
+        env = env_with_host_devices(n)
         path = tmp_path / f"dev{n}.npz"
         subprocess.run([sys.executable, str(HELPER), str(path)], env=env, check=True,
                        timeout=300, capture_output=True)

@@ -1,10 +1,9 @@
 """Tiny real runs of every kind, trained once per session by ``neatq train``
 (so each report is the one the train-time hook wrote), shared by the report tests.
 
-The NEAT+Q runs are subprocesses that keep their compiled programs in the same
-JAX compilation cache (in .pytest_cache) as tests/test_checkpoint_neatq.py, with
-the same walker and pendulum configs, so a session compiles each at most once
-(later sessions not at all); they train concurrently. The tabular and XOR runs
+The NEAT+Q runs are subprocesses on the session's compilation cache (conftest),
+with the walker and pendulum configs of tests/test_checkpoint_neatq.py, so a
+session compiles each at most once; they train concurrently. The tabular and XOR runs
 are in-process and reuse programs other tests compile.
 """
 
@@ -63,15 +62,11 @@ def _subprocess_train(args: list[str], out: Path, env: dict[str, str]) -> Path:
 
 
 @pytest.fixture(scope="session")
-def neatq_runs(tmp_path_factory, request) -> dict[str, Path]:
+def neatq_runs(tmp_path_factory) -> dict[str, Path]:
     """Walker, pendulum and user-task NEAT+Q runs, trained concurrently."""
     base = tmp_path_factory.mktemp("neatq_report_runs")
     (base / "toy.toml").write_text(TOY)
-    cache = getattr(request.config, "cache", None)
-    compiled = cache.mkdir("jax_compilation_cache") if cache else base / "jax_cache"
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(compiled),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
+    env = dict(os.environ,  # with the session's compilation cache (conftest)
                PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH",
                                                                       "")]))
     with ThreadPoolExecutor(len(NEATQ_RUNS)) as pool:
