@@ -37,3 +37,12 @@ def test_config_command_prints_every_field_with_its_doc(capsys):
     assert "walker_neatq" in capsys.readouterr().out
     assert cli.main(["config", "walker_neatqq"]) == 2
     assert "did you mean 'walker_neatq'" in capsys.readouterr().err
+
+
+def test_the_installed_ml_dtypes_is_one_that_imports_fast():
+    # pyproject keeps ml_dtypes below 0.7: 0.7.0 took about 1 s of CPU to import
+    # (0.6.0: 0.12 s), on every `neatq` start (README, "Start-up").
+    from importlib.metadata import version
+
+    major, minor = (int(x) for x in version("ml_dtypes").split(".")[:2])
+    assert (0, 5) <= (major, minor) < (0, 7), version("ml_dtypes")
