@@ -37,6 +37,12 @@ def host_device_count() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def without_device_count(flags: str) -> str:
+    """``flags`` (an ``XLA_FLAGS`` value) without its host-device count, for a
+    process that is to choose its own."""
+    return " ".join(f for f in flags.split() if not f.startswith(_FLAG))
+
+
 def configure() -> None:
     """Add the host-device flag to ``XLA_FLAGS`` unless it is already set."""
     flags = os.environ.get("XLA_FLAGS", "")

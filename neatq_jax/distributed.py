@@ -164,9 +164,10 @@ def launch_local(argv: list[str], processes: int) -> int:
                 else (os.cpu_count() or 1))
     base = dict(os.environ)
     # The host-device count is each process's own; other XLA flags carry over.
-    base["XLA_FLAGS"] = " ".join(
-        f for f in os.environ.get("XLA_FLAGS", "").split()
-        if not f.startswith("--xla_force_host_platform_device_count"))
+    # (Imported here: importing _host_devices sets this process's device count.)
+    from neatq_jax._host_devices import without_device_count
+
+    base["XLA_FLAGS"] = without_device_count(os.environ.get("XLA_FLAGS", ""))
     base.update({ENV_COORDINATOR: f"127.0.0.1:{_free_port()}",
                  ENV_PROCESSES: str(processes),
                  "NEATQ_HOST_DEVICES": str(max(1, cores // processes))})

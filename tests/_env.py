@@ -2,7 +2,7 @@
 
 import os
 
-DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
+from neatq_jax._host_devices import without_device_count
 
 
 def env_with_host_devices(count: int | None = None) -> dict[str, str]:
@@ -10,8 +10,7 @@ def env_with_host_devices(count: int | None = None) -> dict[str, str]:
     subprocess decides, e.g. from ``NEATQ_HOST_DEVICES``). The suite's other
     XLA flags (conftest's fast compile) are kept, so runs compared with each other
     are still compiled alike."""
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
-             if not f.startswith(DEVICE_COUNT_FLAG)]
+    flags = without_device_count(os.environ.get("XLA_FLAGS", ""))
     if count is not None:
-        flags.append(f"{DEVICE_COUNT_FLAG}={count}")
-    return {**os.environ, "XLA_FLAGS": " ".join(flags)}
+        flags = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+    return {**os.environ, "XLA_FLAGS": flags}
