@@ -223,6 +223,15 @@ def _quiet_orbax() -> Iterator[None]:
         sys.unraisablehook = hook
 
 
+_managers_opened = 0  # orbax managers created in this process (see managers_opened)
+
+
+def managers_opened() -> int:
+    """How many orbax checkpoint managers this process has created: a command
+    that created none has no failed save or restore to clean up after."""
+    return _managers_opened
+
+
 class Checkpointer:
     """Saves and restores a run's trainer state under ``<run>/checkpoints``.
 
@@ -274,6 +283,8 @@ class Checkpointer:
                 multiprocessing_options=ocp.options.MultiprocessingOptions(
                     primary_host=0, active_processes={jax.process_index()}),
             )
+            global _managers_opened
+            _managers_opened += 1
             try:
                 with _quiet_orbax():
                     self._manager = ocp.CheckpointManager(

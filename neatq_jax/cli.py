@@ -31,8 +31,8 @@ from neatq_jax import __version__, _host_devices, experiments  # noqa: F401
 # isort: split
 import jax
 
+from neatq_jax import checkpoint, distributed, resources, runlock, training
 from neatq_jax import config as C
-from neatq_jax import distributed, resources, runlock, training
 from neatq_jax.checkpoint import Interrupted, RememberedInterrupt
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir, claim_default, dumps, write_atomic
@@ -381,6 +381,7 @@ def main(argv: list[str] | None = None) -> int:
     # futures; neatq reports every failure in one line.
     for name in ("absl", "asyncio"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
+    managers = checkpoint.managers_opened()
     try:
         if args.command == "train" and args.processes != 1:
             return _launch(args, argv)
@@ -401,11 +402,11 @@ def main(argv: list[str] | None = None) -> int:
             print(name)
         return 0
     except C.ConfigError as err:
-        _settle()
+        _settle(managers)
         print(f"neatq: error: {_one_line(err)}", file=sys.stderr, flush=True)
         return 2
     except KeyboardInterrupt as err:  # checkpoint.Interrupted is one, too
-        _settle()
+        _settle(managers)
         print(f"neatq: {_one_line(err) or 'interrupted'}", file=sys.stderr,
               flush=True)
         return getattr(err, "exit_code", 130)
@@ -416,10 +417,15 @@ def _one_line(err: BaseException) -> str:
     return " ".join(str(err).split())
 
 
-def _settle() -> None:
+def _settle(managers: int) -> None:
     """Finalise what a failed save or restore left behind (orbax's coroutines and
     futures) while their complaints are silenced, so that the one-line error is
-    the last thing on stderr."""
+    the last thing on stderr. Only if this command opened a checkpoint manager
+    (``managers`` is the count before it): a full collection takes a good part
+    of a second in a process that holds many compiled programs (a test session,
+    a notebook), and a bad config or a damaged artefact leaves nothing to settle."""
+    if checkpoint.managers_opened() == managers:
+        return
     hook = sys.unraisablehook
     sys.unraisablehook = lambda _info: None
     try:
