@@ -10,6 +10,9 @@ import jax
 import pytest
 
 from neatq_jax import cli
+from neatq_jax import config as C
+from neatq_jax.checkpoint import Checkpointer
+from neatq_jax.rundir import RunDir
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "smoke_qtable.toml"
@@ -130,6 +133,7 @@ def test_console_script_runs_smoke_and_refuses_reuse(tmp_path):
         "qlearning.episodes=600",
         "--set",
         "qlearning.chunk_episodes=300",
+        "--no-report",  # tests/report/ checks the report a train run draws
     ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
@@ -303,3 +307,23 @@ def test_the_compilation_cache_directory_follows_the_environment(
     finally:
         jax.config.update("jax_compilation_cache_dir", before[0])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])
+
+
+def test_only_a_failure_after_checkpointing_pays_a_full_collection(tmp_path, capsys,
+                                                                   monkeypatch):
+    """A failing command collects garbage (to finalise orbax's leftovers quietly)
+    only if it opened a checkpoint manager: in a process with many compiled
+    programs a full collection costs a good part of a second."""
+    collected = []
+    monkeypatch.setattr(cli.gc, "collect", lambda *a: collected.append(a) or 0)
+    assert cli.main(["evaluate", str(tmp_path)]) == 2  # not a run
+    assert collected == []
+
+    def train_that_checkpoints_then_fails(args):
+        Checkpointer(RunDir.create(tmp_path / "run"), {})._mgr()
+        raise C.ConfigError("the disk is full")
+
+    monkeypatch.setattr(cli, "_train", train_that_checkpoints_then_fails)
+    assert cli.main(["train", "xor"]) == 2
+    assert len(collected) == 1
+    assert capsys.readouterr().err.endswith("neatq: error: the disk is full\n")
