@@ -5,6 +5,7 @@ tests and the ``neatq`` subprocesses they start share one compilation cache in a
 temporary directory, not the user's ``~/.cache``.
 """
 
+import gc
 import os
 import tempfile
 
@@ -40,6 +41,15 @@ jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
+# A worker ends up holding hundreds of compiled programs and their Python
+# objects, and each automatic full collection then scans them all (about 0.3 s,
+# some thirty times a worker). The objects that exist now (JAX, numpy, the
+# package) live to the end anyway: freeze them out of the collector's scans, and
+# make full collections ten times rarer. Garbage is still collected.
+gc.freeze()
+gc.set_threshold(700, 10, 100)
+
+
 @pytest.fixture(autouse=True)
 def _strict_promotion():
     with jax.numpy_dtype_promotion("strict"), jax.numpy_rank_promotion("raise"):
@@ -54,7 +64,11 @@ HEAVY_FIRST = (
     "tests/report/",
     "tests/test_bench.py",
     "tests/test_checkpoint_xor.py",
+    "tests/faults/",
 )
+
+
+SHARED_RUNS = ("tests/report/", "tests/faults/")  # folders that are one work unit
 
 
 def _heaviness(item: pytest.Item) -> int:
@@ -66,10 +80,12 @@ def _heaviness(item: pytest.Item) -> int:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list) -> None:
-    """One xdist work unit per test file, and one for tests/report/, whose files
-    share the session's trained runs (two workers would each train them)."""
+    """One xdist work unit per test file, and one each for tests/report/ and
+    tests/faults/, whose files share the session's trained runs (two workers
+    would each train them)."""
     for item in items:
         path = item.nodeid.split("::")[0]
-        group = "tests/report" if path.startswith("tests/report/") else path
+        shared = [d for d in SHARED_RUNS if path.startswith(d)]
+        group = shared[0] if shared else path
         item.add_marker(pytest.mark.xdist_group(group))
     items.sort(key=_heaviness)  # stable: each file keeps its order

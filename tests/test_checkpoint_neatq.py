@@ -35,6 +35,7 @@ import numpy as np
 import pytest
 from _resume import metrics as _metrics
 from _resume import metrics_lines as _lines
+from _shared_runs import RUNS, shared_run
 
 from neatq_jax import experiments
 from neatq_jax import genome as G
@@ -43,20 +44,8 @@ from neatq_jax.rundir import RunDir
 
 ROOT = Path(__file__).resolve().parents[1]
 GENS = 5
-PENDULUM = [
-    str(ROOT / "configs" / "smoke_pendulum_neatq.toml"),
-    *("--set", f"neatq.generations={GENS}"),
-    *("--set", "neatq.episodes_per_individual=8"),  # ≈0.3 s generations
-]
+PENDULUM = RUNS["pendulum"]  # GENS generations
 WALKER_CUT = 1  # the walker copy resumed as if killed after this generation
-WALKER = [
-    str(ROOT / "configs" / "walker_neatq.toml"),
-    *("--set", "neatq.success=online"),  # the thesis' criterion
-    *("--set", "neat.pop_size=16", "--set", "neatq.episodes_per_individual=2"),
-    *("--set", "neatq.lanes=8", "--set", "neatq.generations=6"),
-    *("--set", "walker.episode_seconds=1.2"),
-    *("--seed", "2"),  # solves in generation 2
-]
 OUTPUTS = ("summary.json", "solution.json", "trajectory.csv", "solving_episode.csv")
 WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s", "greedy_test_s",
         "evaluation_time_s"}
@@ -169,24 +158,15 @@ class Runs(NamedTuple):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> Runs:
-    """The two reference runs, then every scenario, concurrently (2 cores)."""
+    """The two reference runs (shared with tests/report/), then every scenario,
+    concurrently (2 cores)."""
     base = tmp_path_factory.mktemp("neatq_runs")
     env = dict(os.environ)  # with the session's compilation cache (conftest)
     with ThreadPoolExecutor(4) as pool:
-        refs = {
-            name: pool.submit(
-                _session,
-                [*config, "--out", str(base / name)],
-                base / name,
-                base / f"{name}.log",
-                None,
-                env,
-            )
-            for name, config in (("pendulum", PENDULUM), ("walker", WALKER))
-        }
+        refs = {name: pool.submit(shared_run, tmp_path_factory, name)
+                for name in ("pendulum", "walker")}
         for name, future in refs.items():
-            done = future.result()
-            assert done.returncode == 0, f"{name}: {done.stderr}"
+            shutil.copytree(future.result(), base / name)
         _cut_walker(base / "walker", base / "walker_killed", WALKER_CUT)
         _cut_walker(base / "walker", base / "walker_finished", None)
         futures = {

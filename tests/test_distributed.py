@@ -7,13 +7,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from _shared_runs import RUNS, shared_run
 
 from neatq_jax import config as C
 from neatq_jax import distributed
 
-ROOT = Path(__file__).resolve().parents[1]
-SMOKE = [str(ROOT / "configs" / "smoke_pendulum_neatq.toml"), "--set",
-         "neatq.groups=2", "--set", "neatq.episodes_per_individual=2"]
+PENDULUM = RUNS["pendulum"]  # two selection groups, one per process below
+GENS = 5
 
 
 def _train(*args: str) -> subprocess.CompletedProcess:
@@ -37,16 +37,16 @@ def _records(run: Path) -> tuple[dict, list[dict]]:
     return strip(summary), lines
 
 
-def test_two_processes_and_their_resume_equal_one_process(tmp_path):
-    one, two = tmp_path / "one", tmp_path / "two"
-    _train(*SMOKE, "--out", str(one))
-    _train(*SMOKE, "--set", "neatq.generations=1", "--out", str(two),
+def test_two_processes_and_their_resume_equal_one_process(tmp_path_factory):
+    one = shared_run(tmp_path_factory, "pendulum")  # one process, two devices
+    two = tmp_path_factory.mktemp("distributed") / "two"
+    _train(*PENDULUM, "--set", "neatq.generations=1", "--out", str(two),
            "--processes", "2")
     # Resumed, still as two processes: only process 0 has the run directory.
-    _train("--resume", str(two), "--force", "--set", "neatq.generations=2",
+    _train("--resume", str(two), "--force", "--set", f"neatq.generations={GENS}",
            "--processes", "2")
     got, want = _records(two), _records(one)
-    assert want[0]["generations_run"] == 2 and len(want[1]) == 2
+    assert want[0]["generations_run"] == GENS and len(want[1]) == GENS
     assert got == want
     assert (two / "solution.json").read_bytes() == (one / "solution.json").read_bytes()
 

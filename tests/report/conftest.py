@@ -1,25 +1,23 @@
 """Tiny real runs of every kind, trained once per session by ``neatq train``
 (so each report is the one the train-time hook wrote), shared by the report tests.
 
-The NEAT+Q runs are subprocesses on the session's compilation cache (conftest),
-with the walker and pendulum configs of tests/test_checkpoint_neatq.py, so a
-session compiles each at most once; they train concurrently. The tabular and XOR runs
-are in-process and reuse programs other tests compile.
+The walker and pendulum NEAT+Q runs are tests/_shared_runs.py's, which
+tests/test_checkpoint_neatq.py uses as its references; they and the user-task
+run are subprocesses on the session's compilation cache (conftest) and train
+concurrently. The tabular and XOR runs are in-process and reuse programs other
+tests compile.
 """
 
-import os
-import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from _shared_runs import shared_run, train
 
 from neatq_jax import cli
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
-TESTS = ROOT / "tests"
 TOY = """task = "report._toy:REACH"
 seed = 0
 [neat]
@@ -29,19 +27,7 @@ generations = 2
 episodes_per_individual = 2
 lanes = 10
 """
-NEATQ_RUNS = {
-    # As tests/test_checkpoint_neatq.py: seed 2 solves in generation 2.
-    "walker": [str(CONFIGS / "walker_neatq.toml"),
-               *("--set", "neatq.success=online"),  # the thesis' criterion
-               *("--set", "neat.pop_size=16"),
-               *("--set", "neatq.episodes_per_individual=2"),
-               *("--set", "neatq.lanes=8", "--set", "neatq.generations=6"),
-               *("--set", "walker.episode_seconds=1.2"), *("--seed", "2")],
-    "pendulum": [str(CONFIGS / "smoke_pendulum_neatq.toml"),
-                 *("--set", "neatq.generations=5"),
-                 *("--set", "neatq.episodes_per_individual=8")],
-    "generic": ["toy.toml"],  # a user's task (tests/report/_toy.py), solves in gen 1
-}
+NEATQ_RUNS = ("walker", "pendulum", "generic")  # generic: a user's task
 IN_PROCESS = {
     "tabular": [str(CONFIGS / "smoke_qtable.toml"), "--set", "qlearning.episodes=300",
                 "--set", "qlearning.chunk_episodes=150"],
@@ -49,29 +35,16 @@ IN_PROCESS = {
 }
 
 
-def _subprocess_train(args: list[str], out: Path, env: dict[str, str]) -> Path:
-    """``neatq train ARGS --out OUT --quiet`` in a subprocess run from tests/ (so
-    ``report._toy`` imports), with the train-time report."""
-    cmd = [sys.executable, "-m", "neatq_jax.cli", "train", *args, "--out", str(out),
-           "--quiet"]
-    done = subprocess.run(cmd, cwd=out.parent, env=env, capture_output=True,
-                          text=True, timeout=600)
-    assert done.returncode == 0, done.stderr
-    assert "warning" not in done.stderr, done.stderr
-    return out
-
-
 @pytest.fixture(scope="session")
 def neatq_runs(tmp_path_factory) -> dict[str, Path]:
-    """Walker, pendulum and user-task NEAT+Q runs, trained concurrently."""
+    """Walker, pendulum and user-task NEAT+Q runs, trained concurrently (the
+    user's task, tests/report/_toy.py, solves in generation 1)."""
     base = tmp_path_factory.mktemp("neatq_report_runs")
     (base / "toy.toml").write_text(TOY)
-    env = dict(os.environ,  # with the session's compilation cache (conftest)
-               PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH",
-                                                                      "")]))
     with ThreadPoolExecutor(len(NEATQ_RUNS)) as pool:
-        futures = {kind: pool.submit(_subprocess_train, args, base / kind, env)
-                   for kind, args in NEATQ_RUNS.items()}
+        futures = {kind: pool.submit(shared_run, tmp_path_factory, kind)
+                   for kind in ("walker", "pendulum")}
+        futures["generic"] = pool.submit(train, ["toy.toml"], base / "generic")
         return {kind: f.result() for kind, f in futures.items()}
 
 
