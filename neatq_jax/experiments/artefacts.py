@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import time
+from functools import partial
 from typing import Any
 
 import jax
@@ -27,6 +28,7 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
+from neatq_jax.genome.evolve import FAST_COMPILE
 from neatq_jax.genome.io import (
     GenomeError,
     genome_from_json,
@@ -144,6 +146,36 @@ def _one_line(err: BaseException) -> str:
     return str(err).splitlines()[0] if str(err) else type(err).__name__
 
 
+# The evaluation's inputs, each set built by one compiled program (op by op they
+# were about 20 small programs, 0.8 s of compiling in a fresh process), compiled
+# fast: they only draw keys and move weights, which no optimisation level changes.
+@partial(jax.jit, static_argnums=3, compiler_options=FAST_COMPILE)
+def _judge_inputs(key: jax.Array, genome: G.Genome, epsilon: jax.Array, n: int
+                  ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Keys ``[n + 1]``, ε ``[n + 1]`` (0 for the greedy episode 0) and the dense
+    weights ``[N, N]`` of ``judge_network``'s episodes."""
+    eps = jnp.full((n + 1,), epsilon, jnp.float32).at[0].set(0.0)
+    return jax.random.split(key, n + 1), eps, G.dense_weights(genome)
+
+
+@partial(jax.jit, static_argnums=2, compiler_options=FAST_COMPILE)
+def _perturbed_inputs(key: jax.Array, genome: G.Genome, episodes: int
+                      ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Weights ``[E, N, N]``, node kinds ``[E, N]``, relaxation caps ``[E]`` and
+    keys ``[E]`` of ``episodes`` frozen episodes of one network."""
+    def rep(x):
+        return jnp.broadcast_to(x, (episodes, *x.shape))
+
+    return (rep(G.dense_weights(genome)), rep(genome.node_kind),
+            rep(G.max_iterations(genome)), jax.random.split(key, episodes))
+
+
+@partial(jax.jit, compiler_options=FAST_COMPILE)
+def _network_size(genome: G.Genome) -> tuple[jax.Array, jax.Array]:
+    """Hidden nodes and enabled connections of one network."""
+    return G.num_hidden(genome), G.num_enabled(genome)
+
+
 def judge_network(genome: G.Genome, program: Any, stats: Any, run: RunDir | None,
                   perturb: int = PERTURBED_EPISODES) -> dict[str, Any]:
     """Frozen ``greedy``, ``exploring`` and ``perturbed`` results of a network
@@ -153,9 +185,8 @@ def judge_network(genome: G.Genome, program: Any, stats: Any, run: RunDir | None
     """
     setup, cfg = program.setup, program.cfg
     n = EXPLORING_EPISODES
-    keys = jax.random.split(eval_key(cfg["seed"], EXPLORING_KEY), n + 1)
-    eps = jnp.full((n + 1,), program.hp.epsilon, jnp.float32).at[0].set(0.0)
-    w = G.dense_weights(genome)
+    keys, eps, w = _judge_inputs(eval_key(cfg["seed"], EXPLORING_KEY), genome,
+                                 program.hp.epsilon, n)
     rows, rewards, live, won = jax.device_get(_rollouts(
         w, genome, program.frozen, program.setup.standard, program.hp, keys, eps,
         stats))
@@ -174,15 +205,10 @@ def judge_network(genome: G.Genome, program: Any, stats: Any, run: RunDir | None
 def perturbed(genome: G.Genome, program: Any, stats: Any, episodes: int
               ) -> dict[str, Any]:
     """Success rate of ``episodes`` frozen greedy episodes from perturbed starts."""
-    keys = jax.random.split(eval_key(program.cfg["seed"], PERTURBED_KEY), episodes)
-
-    def rep(x):
-        return jnp.broadcast_to(x, (episodes, *x.shape))
-
     out = jax.device_get(_frozen(
-        rep(G.dense_weights(genome)), rep(genome.node_kind),
-        rep(G.max_iterations(genome)), keys, program.frozen, program.setup.perturbed,
-        program.hp, stats))
+        *_perturbed_inputs(eval_key(program.cfg["seed"], PERTURBED_KEY), genome,
+                           episodes),
+        program.frozen, program.setup.perturbed, program.hp, stats))
     return {"episodes": episodes, "success_rate": float(np.mean(out.success)),
             "mean_return": float(np.mean(out.ret)),
             "mean_steps": float(np.mean(out.length)),
@@ -215,8 +241,8 @@ def finish_neatq(program: Any, state: dict[str, Any], steps: int,
     run.write_json("solution.json", network_json(
         genome, program, solved=solved, generation=int(record["generation"]),
         score=score, stats=state["obs_stats"]))
-    summary["hidden_nodes"] = int(G.num_hidden(genome))
-    summary["enabled_connections"] = int(G.num_enabled(genome))
+    hidden, enabled = jax.device_get(_network_size(genome))
+    summary["hidden_nodes"], summary["enabled_connections"] = int(hidden), int(enabled)
     if solved:
         rows = sol["trace"][: int(sol["length"])]
         write_trace(run, "solving_episode.csv", rows, program.spec.trace_fields,

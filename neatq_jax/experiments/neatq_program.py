@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
@@ -38,6 +39,7 @@ from neatq_jax import resources, training
 from neatq_jax.devices import call_placed, on_default_device
 from neatq_jax.experiments import artefacts, sections
 from neatq_jax.experiments.artefacts import _frozen, _rollouts
+from neatq_jax.genome.evolve import FAST_COMPILE
 from neatq_jax.neatq import observe
 from neatq_jax.rundir import RunDir
 from neatq_jax.tasks import base
@@ -106,6 +108,14 @@ def _write_back(genome: G.Genome, w: jax.Array) -> G.Genome:
     learned weights (finite, not capped), so the saved network is the one that
     played."""
     return G.write_back_weights(genome, w)
+
+
+@partial(jax.jit, compiler_options=FAST_COMPILE)  # indexing only
+def _individual(pop: G.Population, weights: jax.Array, index: jax.Array
+                ) -> tuple[G.Genome, jax.Array]:
+    """Genome ``index`` of ``pop`` and its learned weights ``weights[index]``
+    ``[N, N]`` (one program, where indexing leaf by leaf compiled a dozen)."""
+    return G.take(pop, index), weights[index]
 
 
 @jax.jit
@@ -313,14 +323,13 @@ class NeatQProgram(training.SolvingGenerations):
                 return None
             score = np.where(test["passed"], np.asarray(res.score), -np.inf)
             ind = int(np.argmax(score))
-            w = res.weights[ind]
-            genome = G.take(pop, ind)
+            genome, w = _individual(pop, res.weights, ind)
             rows, rewards, live, _ = jax.device_get(_rollouts(
                 w, genome, self.frozen, self.setup.standard, self.hp, test["keys"][:1],
                 jnp.zeros((1,), jnp.float32), stats))
             length = int(live[0].sum())
             trace, ret = rows[0], float(rewards[0].sum())
-        genome = jax.device_get(_write_back(G.take(pop, ind), w))
+        genome = jax.device_get(_write_back(_individual(pop, res.weights, ind)[0], w))
         return {"generation": np.asarray(gen, np.int64), "genome": genome,
                 "trace": trace, "length": np.asarray(length, np.int64),
                 "return": np.asarray(ret, np.float32)}
@@ -331,7 +340,7 @@ class NeatQProgram(training.SolvingGenerations):
         ind = int(np.argmax(score))
         if not score[ind] > float(best["score"]):
             return best
-        genome = jax.device_get(_write_back(G.take(pop, ind), res.weights[ind]))
+        genome = jax.device_get(_write_back(*_individual(pop, res.weights, ind)))
         return {"generation": np.asarray(gen, np.int64), "genome": genome,
                 "score": np.asarray(score[ind], np.float32)}
 

@@ -239,11 +239,19 @@ def tell(
     initial seed. See the module docstring for the metrics.
     """
     if key is None:
-        stored, key = jax.random.split(jax.random.wrap_key_data(state.key))
-        state = state._replace(key=jax.random.key_data(stored))
+        stored, key = _split_stored(state.key)
+        state = state._replace(key=stored)
     if _is_typed(key):
         key = jax.random.key_data(key)
     return _tell(state, fitness, key, params)
+
+
+@partial(jax.jit, compiler_options=FAST_COMPILE)
+def _split_stored(key_data: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The stored key data ``[2]`` split into the next stored key and this step's
+    key, both as key data (one program, where op by op took four)."""
+    stored, key = jax.random.split(jax.random.wrap_key_data(key_data))
+    return jax.random.key_data(stored), jax.random.key_data(key)
 
 
 def _is_typed(key: jax.Array) -> bool:

@@ -1,12 +1,16 @@
 """The NEAT+Q training program (neatq_jax.experiments.neatq_program): generations
-without recompiling, Darwinian inheritance, and the greedy success test."""
+without recompiling, few programs in a fresh process, Darwinian inheritance, and
+the greedy success test."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _shared_runs import RUNS
 from _tasks import biased_population
 
 from neatq_jax import cli, experiments
@@ -71,6 +75,31 @@ def test_generations_and_traced_constants_never_recompile(tmp_path):
         for gen in (1, 2, 3):
             state, _ = other.run_step(state, gen)
     assert again.count == 0, again.count
+
+
+COUNT_PROGRAMS = """
+import sys, jax
+from neatq_jax import cli
+seen = []  # one event per program, compiled or loaded from the cache
+jax.monitoring.register_event_duration_secs_listener(lambda name, _s, **_:
+    seen.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+assert cli.main(sys.argv[1:]) == 0
+print(len(seen))
+"""
+
+
+def test_a_fresh_process_compiles_few_programs(tmp_path):
+    """A whole smoke run, evaluation included, in a fresh process: the programs
+    compiled or loaded from the (session's) compilation cache. Each eager
+    operation on a new shape is a program of its own (about 0.05 s of
+    compiling); op by op, the trainer's bookkeeping and the final evaluation
+    took 62 programs, now 27."""
+    done = subprocess.run(
+        [sys.executable, "-c", COUNT_PROGRAMS, "train", *RUNS["pendulum"], "--out",
+         str(tmp_path / "run"), "--quiet", "--no-report"],
+        capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert int(done.stdout.split()[-1]) <= 32, done.stdout
 
 
 def test_darwinian_run_reproduces_from_the_weights_before_learning(tmp_path):
