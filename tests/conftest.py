@@ -68,7 +68,7 @@ HEAVY_FIRST = (
 )
 
 
-SHARED_RUNS = ("tests/report/", "tests/faults/")  # folders that are one work unit
+FOLDER_UNITS = ("tests/report/", "tests/faults/")  # folders that are one work unit
 
 
 def _heaviness(item: pytest.Item) -> int:
@@ -85,7 +85,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list) -> None:
     would each train them)."""
     for item in items:
         path = item.nodeid.split("::")[0]
-        shared = [d for d in SHARED_RUNS if path.startswith(d)]
+        shared = [d for d in FOLDER_UNITS if path.startswith(d)]
         group = shared[0] if shared else path
         item.add_marker(pytest.mark.xdist_group(group))
     items.sort(key=_heaviness)  # stable: each file keeps its order

@@ -316,6 +316,7 @@ class NeatQProgram(training.SolvingGenerations):
             if not bool(sol.found):
                 return None
             ind, w = int(sol.individual), sol.weights
+            genome = _individual(pop, res.weights, ind)[0]
             trace, length, ret = (np.asarray(sol.trace), int(sol.length),
                                   float(sol.ret))
         else:
@@ -329,7 +330,7 @@ class NeatQProgram(training.SolvingGenerations):
                 jnp.zeros((1,), jnp.float32), stats))
             length = int(live[0].sum())
             trace, ret = rows[0], float(rewards[0].sum())
-        genome = jax.device_get(_write_back(_individual(pop, res.weights, ind)[0], w))
+        genome = jax.device_get(_write_back(genome, w))
         return {"generation": np.asarray(gen, np.int64), "genome": genome,
                 "trace": trace, "length": np.asarray(length, np.int64),
                 "return": np.asarray(ret, np.float32)}
