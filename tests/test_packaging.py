@@ -46,3 +46,13 @@ def test_the_installed_ml_dtypes_is_one_that_imports_fast():
 
     major, minor = (int(x) for x in version("ml_dtypes").split(".")[:2])
     assert (0, 5) <= (major, minor) < (0, 7), version("ml_dtypes")
+
+
+def test_the_license_is_an_spdx_expression():
+    # setuptools deprecates `license = { text = ... }` and stops building such
+    # projects after 2027-02-18; an SPDX string needs setuptools >= 77.
+    from importlib.metadata import metadata
+
+    assert metadata("neatq-jax")["License-Expression"] == "MIT"
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    assert project["build-system"]["requires"] == ["setuptools>=77"]
