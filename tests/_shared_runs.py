@@ -20,6 +20,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 TESTS = ROOT / "tests"
+PENDULUM_GENERATIONS = 5
 RUNS = {
     # Seed 2 solves in generation 2 (1.2 s episodes; two selection groups).
     "walker": [str(CONFIGS / "walker_neatq.toml"),
@@ -31,7 +32,8 @@ RUNS = {
     # 5 generations of ≈0.3 s; it does not solve. Two selection groups, so that
     # tests/test_distributed.py runs it as two processes.
     "pendulum": [str(CONFIGS / "smoke_pendulum_neatq.toml"),
-                 *("--set", "neatq.generations=5", "--set", "neatq.groups=2"),
+                 *("--set", f"neatq.generations={PENDULUM_GENERATIONS}"),
+                 *("--set", "neatq.groups=2"),
                  *("--set", "neatq.episodes_per_individual=8")],
 }
 

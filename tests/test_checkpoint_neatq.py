@@ -35,7 +35,7 @@ import numpy as np
 import pytest
 from _resume import metrics as _metrics
 from _resume import metrics_lines as _lines
-from _shared_runs import RUNS, shared_run
+from _shared_runs import PENDULUM_GENERATIONS, RUNS, shared_run
 
 from neatq_jax import experiments
 from neatq_jax import genome as G
@@ -43,8 +43,8 @@ from neatq_jax.checkpoint import Checkpointer, checkpoint_steps
 from neatq_jax.rundir import RunDir
 
 ROOT = Path(__file__).resolve().parents[1]
-GENS = 5
-PENDULUM = RUNS["pendulum"]  # GENS generations
+GENS = PENDULUM_GENERATIONS
+PENDULUM = RUNS["pendulum"]
 WALKER_CUT = 1  # the walker copy resumed as if killed after this generation
 OUTPUTS = ("summary.json", "solution.json", "trajectory.csv", "solving_episode.csv")
 WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s", "greedy_test_s",

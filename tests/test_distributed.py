@@ -7,13 +7,13 @@ import sys
 from pathlib import Path
 
 import pytest
-from _shared_runs import RUNS, shared_run
+from _shared_runs import PENDULUM_GENERATIONS, RUNS, shared_run
 
 from neatq_jax import config as C
 from neatq_jax import distributed
 
 PENDULUM = RUNS["pendulum"]  # two selection groups, one per process below
-GENS = 5
+GENS = PENDULUM_GENERATIONS
 
 
 def _train(*args: str) -> subprocess.CompletedProcess:
@@ -38,7 +38,7 @@ def _records(run: Path) -> tuple[dict, list[dict]]:
 
 
 def test_two_processes_and_their_resume_equal_one_process(tmp_path_factory):
-    one = shared_run(tmp_path_factory, "pendulum")  # one process, two devices
+    one = shared_run(tmp_path_factory, "pendulum")  # one process
     two = tmp_path_factory.mktemp("distributed") / "two"
     _train(*PENDULUM, "--set", "neatq.generations=1", "--out", str(two),
            "--processes", "2")

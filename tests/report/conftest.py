@@ -12,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from _shared_runs import shared_run, train
+from _shared_runs import RUNS, shared_run, train
 
 from neatq_jax import cli
 
@@ -27,7 +27,7 @@ generations = 2
 episodes_per_individual = 2
 lanes = 10
 """
-NEATQ_RUNS = ("walker", "pendulum", "generic")  # generic: a user's task
+NEATQ_RUNS = (*RUNS, "generic")  # generic: a user's task
 IN_PROCESS = {
     "tabular": [str(CONFIGS / "smoke_qtable.toml"), "--set", "qlearning.episodes=300",
                 "--set", "qlearning.chunk_episodes=150"],
@@ -43,7 +43,7 @@ def neatq_runs(tmp_path_factory) -> dict[str, Path]:
     (base / "toy.toml").write_text(TOY)
     with ThreadPoolExecutor(len(NEATQ_RUNS)) as pool:
         futures = {kind: pool.submit(shared_run, tmp_path_factory, kind)
-                   for kind in ("walker", "pendulum")}
+                   for kind in RUNS}
         futures["generic"] = pool.submit(train, ["toy.toml"], base / "generic")
         return {kind: f.result() for kind, f in futures.items()}
 
