@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from neatq_jax import genome as G
+from neatq_jax._threefry import UnrolledJit
 from neatq_jax.neatq import engine as E
 from neatq_jax.tasks import base
 
@@ -69,7 +70,8 @@ def phase_loops(s: E.Setup, carry0: E.Carry, steps: int) -> dict[str, Any]:
             st = s._replace(**dict(zip(_TRACED, traced, strict=True)))
             return jax.lax.fori_loop(0, steps, lambda i, c: body(st, c), c)
 
-        return _Loop(jax.jit(run), tuple(getattr(s, n) for n in _TRACED))
+        # Lowered as the trainer lowers its generation program (_threefry).
+        return _Loop(UnrolledJit(run), tuple(getattr(s, n) for n in _TRACED))
 
     def physics(s: E.Setup, c: E.Carry) -> E.Carry:
         lanes = c.lanes
@@ -120,8 +122,8 @@ def switching_share(s: E.Setup, carry: E.Carry, steps: int) -> float:
         restarted = (nxt.lanes.ind >= 0) & (nxt.lanes.length < c.lanes.length)
         return nxt, n + jnp.any(restarted | (nxt.lanes.ind != c.lanes.ind))
 
-    _, n = jax.jit(lambda c: jax.lax.fori_loop(0, steps, body, (c, jnp.int32(0))))(
-        carry)
+    _, n = UnrolledJit(lambda c: jax.lax.fori_loop(0, steps, body,
+                                                   (c, jnp.int32(0))))(carry)
     return float(n) / steps
 
 

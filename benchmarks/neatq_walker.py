@@ -45,6 +45,7 @@ from _machine import own_cache_env, print_machine  # noqa: E402
 from _walker_profile import lane_sweep, profile  # noqa: E402
 
 from neatq_jax import experiments  # noqa: E402
+from neatq_jax._threefry import UnrolledJit  # noqa: E402
 from neatq_jax.experiments.neatq_program import _run_groups  # noqa: E402
 
 # The module, not the function that neatq_jax.genome exports under that name.
@@ -104,7 +105,7 @@ def physics_rate(program, lanes: int, steps: int = 2000) -> float:
     keys = jax.random.split(jax.random.key(0), lanes)
     _, env = jax.vmap(lambda k: base.reset(task, k, params))(keys)
 
-    @jax.jit
+    @UnrolledJit  # as the trainer's generation program (neatq_jax._threefry)
     def run(env):
         def body(i, env):
             act = (i + jnp.arange(lanes, dtype=jnp.int32)) % task.num_actions

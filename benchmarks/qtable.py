@@ -38,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import print_machine  # noqa: E402
 
 from neatq_jax import qtable as Q  # noqa: E402
+from neatq_jax._threefry import UnrolledJit  # noqa: E402
 from neatq_jax.tasks import pendulum as task  # noqa: E402
 
 THESIS_CPP_S = 300.0
@@ -46,7 +47,7 @@ THESIS_CPP_S = 300.0
 def throughput(num_learners: int, episodes: int, env, qp) -> dict[str, float]:
     """Time ``episodes`` episodes for each of ``num_learners`` learners."""
     mesh = Q.learner_mesh(num_learners)
-    fn = jax.jit(lambda ls, e: Q.train_chunk(ls, e, episodes, env, qp, mesh))
+    fn = UnrolledJit(lambda ls, e: Q.train_chunk(ls, e, episodes, env, qp, mesh))
     learners = Q.init_learners(jax.random.key(0), num_learners)
     t0 = time.perf_counter()
     compiled = fn.lower(learners, jnp.int32(1)).compile()
@@ -76,7 +77,7 @@ def full_run(env, qp, chunk: int = 50_000, episodes: int | None = None) -> dict:
     chunk = min(chunk, episodes)
     if episodes % chunk:
         raise ValueError(f"episodes={episodes} is not a multiple of chunk={chunk}")
-    fn = jax.jit(lambda ls, e: Q.train_chunk(ls, e, chunk, env, qp))
+    fn = UnrolledJit(lambda ls, e: Q.train_chunk(ls, e, chunk, env, qp))
     learners = Q.init_learners(jax.random.key(0), 1)
     t0 = time.perf_counter()
     compiled = fn.lower(learners, jnp.int32(1)).compile()

@@ -28,6 +28,7 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
+from neatq_jax._threefry import UnrolledJit
 from neatq_jax.genome.evolve import FAST_COMPILE
 from neatq_jax.genome.io import (
     GenomeError,
@@ -45,9 +46,10 @@ EXPLORING_EPISODES = 100
 PERTURBED_EPISODES = 100
 FORMAT = 1
 
-_rollouts = jax.jit(jax.vmap(NQ.policy_rollout, (None, None, None, None, None, 0, 0,
-                                                 None)), static_argnums=2)
-_frozen = jax.jit(NQ.frozen_outcomes, static_argnums=4)
+# The random bits' hash unrolled: the same bits, compiled faster (_threefry).
+_rollouts = UnrolledJit(jax.vmap(NQ.policy_rollout, (None, None, None, None, None, 0,
+                                                     0, None)), static_argnums=2)
+_frozen = UnrolledJit(NQ.frozen_outcomes, static_argnums=4)
 
 
 def eval_key(seed: int, purpose: int) -> jax.Array:

@@ -36,6 +36,7 @@ from neatq_jax import config as C
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
 from neatq_jax import resources, training
+from neatq_jax._threefry import UnrolledJit
 from neatq_jax.devices import call_placed, on_default_device
 from neatq_jax.experiments import artefacts, sections
 from neatq_jax.experiments.artefacts import _frozen, _rollouts
@@ -94,7 +95,8 @@ def hyper_of(cfg: C.Config) -> NQ.Hyper:
 
 # Module-level jits with the static parts static: repeated runs in one process
 # (tests, notebooks, resumes) reuse the compiled programs.
-_run_groups = jax.jit(NQ.run_groups, static_argnums=(3, 5, 6, 7, 8, 10))
+# The random bits' hash unrolled: the same bits, compiled faster (_threefry).
+_run_groups = UnrolledJit(NQ.run_groups, static_argnums=(3, 5, 6, 7, 8, 10))
 # Merged on one device, apart from the groups' program: merged inside it, a group
 # that finished early would wait in a cross-device collective for the others.
 _merge_groups = jax.jit(NQ.merge_groups, static_argnums=1)

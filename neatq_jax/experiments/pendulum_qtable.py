@@ -26,6 +26,7 @@ import numpy as np
 from neatq_jax import config as C
 from neatq_jax import qtable as Q
 from neatq_jax import resources
+from neatq_jax._threefry import UnrolledJit
 from neatq_jax.devices import call_placed
 from neatq_jax.experiments.sections import checkpoint_section, top_fields
 from neatq_jax.physics import pendulum as phys
@@ -124,7 +125,8 @@ def q_params(cfg: C.Config) -> Q.QParams:
 
 # Module-level jits with the (hashable) params static: repeated runs in one
 # process (tests, notebooks, resumes) reuse the compiled programs.
-_train_chunk = jax.jit(Q.train_chunk, static_argnums=(2, 3, 4, 5))
+# The random bits' hash unrolled: the same bits, faster (neatq_jax._threefry).
+_train_chunk = UnrolledJit(Q.train_chunk, static_argnums=(2, 3, 4, 5))
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
