@@ -95,7 +95,6 @@ def unrolled() -> Iterator[None]:
         _UNROLLED.reset(token)
 
 
-
 class UnrolledJit:
     """``jax.jit(fn, **jit_kwargs)`` whose calls and ``lower`` run inside
     :func:`unrolled`."""
