@@ -10,7 +10,8 @@ episodes (thesis ~40 min, MATLAB); NEAT+Q walker, pop 500 x 20 episodes per
 individual until the first 30 s walk, over several seeds (thesis: generation 23 after
 12 h 20 min of MATLAB). Peers, measured in the same run: the plain NumPy walker
 NEAT+Q loop of ``numpy_walker_peer.py`` and neat-python on XOR at pop 150. Results go
-to ``benchmarks/results/<date>-<host>[-quick].json`` and ``.md``; see README.md there.
+to ``benchmarks/results/<date>-<host>[-quick].json`` and ``.md``; see
+benchmarks/README.md.
 """
 
 from __future__ import annotations
