@@ -1,8 +1,9 @@
 """The NEAT+Q training program (neatq_jax.experiments.neatq_program): generations
-without recompiling, few programs in a fresh process, Darwinian inheritance, and
-the greedy success test."""
+without recompiling, random bits hashed without loops, few programs in a fresh
+process, Darwinian inheritance, and the greedy success test."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,7 +17,7 @@ from _tasks import biased_population
 from neatq_jax import cli, experiments
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
-from neatq_jax.experiments import artefacts
+from neatq_jax.experiments import artefacts, neatq_program
 from neatq_jax.rundir import RunDir
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -75,6 +76,20 @@ def test_generations_and_traced_constants_never_recompile(tmp_path):
         for gen in (1, 2, 3):
             state, _ = other.run_step(state, gen)
     assert again.count == 0, again.count
+
+
+def test_the_generation_program_hashes_random_bits_without_loops(tmp_path):
+    """The generation program lowers JAX's Threefry unrolled (neatq_jax._threefry):
+    none of its while loops is a random draw's (JAX's CPU lowering makes one per
+    draw, named after the draw's function)."""
+    program = _program(tmp_path, "loops", ["neatq.episodes_per_individual=2"])
+    program.initial_state()  # sets the generation program's arguments
+    hlo = neatq_program.compiled_groups(program._args0).as_text()
+    loops = re.findall(r' while\(.*op_name="([^"]*)"', hlo)
+    assert loops  # the generation's own loops
+    drawn = [name for name in loops
+             if re.search(r"jit\((_threefry\w*|_uniform)\)[^()]*/while$", name)]
+    assert not drawn, drawn
 
 
 COUNT_PROGRAMS = """
