@@ -16,8 +16,8 @@ compiled at XLA's backend level 0 (``genome.evolve.FAST_COMPILE``), compiled 0.3
 slower with it, since XLA copies the straight-line hash into the fusions that
 consume its bits. The hash is integer arithmetic, so the bits are the same either
 way (tests/test_threefry.py checks the Random123 known-answer vector and JAX's own
-lowering). Where JAX's rolled CPU lowering cannot be found (another JAX version),
-nothing is installed and every program keeps JAX's lowering.
+lowering). Where JAX's rolled CPU lowering or the lowering API cannot be found
+(another JAX version), nothing is installed and every program keeps JAX's lowering.
 """
 
 from __future__ import annotations
@@ -30,13 +30,13 @@ from typing import Any
 
 import jax
 import numpy as np
-from jax.extend.random import threefry2x32_p
-from jax.interpreters import mlir
 
 try:  # JAX's CPU lowering, kept for programs lowered outside `unrolled()`
     from jax._src.random.threefry2x32 import (
         _threefry2x32_cpu_lowering_rule as _jax_cpu_rule,
     )
+    from jax.extend.random import threefry2x32_p
+    from jax.interpreters.mlir import lower_fun, register_lowering
 except ImportError:  # pragma: no cover - depends on the JAX version
     _jax_cpu_rule = None
 
@@ -69,16 +69,18 @@ def threefry2x32_unrolled(key1: jax.Array, key2: jax.Array, x1: jax.Array,
     return x1, x2
 
 
-_unrolled_rule = mlir.lower_fun(threefry2x32_unrolled, multiple_results=True)
+def _install() -> None:
+    """Register the CPU rule: unrolled inside `unrolled()`, JAX's own outside."""
+    unrolled_rule = lower_fun(threefry2x32_unrolled, multiple_results=True)
 
+    def cpu_rule(ctx, *args):
+        return (unrolled_rule if _UNROLLED.get() else _jax_cpu_rule)(ctx, *args)
 
-def _cpu_rule(ctx, *args):
-    rule = _unrolled_rule if _UNROLLED.get() else _jax_cpu_rule
-    return rule(ctx, *args)
+    register_lowering(threefry2x32_p, cpu_rule, platform="cpu")
 
 
 if _jax_cpu_rule is not None:
-    mlir.register_lowering(threefry2x32_p, _cpu_rule, platform="cpu")
+    _install()
 
 
 @contextlib.contextmanager
