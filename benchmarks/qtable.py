@@ -12,11 +12,13 @@ switches it too).
 Step slots are every episode's ``steps_per_episode``, which the compiled loop
 executed until 2026-12-19 (a terminated episode idled through the rest); now an
 episode stops when it terminates, so the loop executes only the useful steps, the
-ones an episode really took, and "M slots/s" is the old loop's work per second. The
-script starts JAX with one host
-device per core, as ``neatq`` does, and splits the learners over them as
-``neatq train`` does (``qtable.train_chunk`` with ``qtable.learner_mesh``): each
-device runs its share of the learners one after another, with no communication.
+ones an episode really took, and "M slots/s" is the old loop's work per second.
+
+The script starts JAX with one host device per core, as ``neatq`` does, and splits
+the learners over them as ``neatq train`` does (``qtable.train_chunk`` with
+``qtable.learner_mesh``): each device runs its share of the learners one after
+another, with no communication. Its programs hash their random bits as the
+trainer's do (``neatq_jax._threefry``).
 """
 
 from __future__ import annotations
