@@ -55,9 +55,31 @@ def _padded(grid: np.ndarray) -> jax.Array:
     return jnp.asarray(np.concatenate([[-np.inf], grid, [np.inf]]).astype(np.float32))
 
 
+# θ − 2π·round(θ/2π) is within 1e-6 rad of the listing's atan2(sin θ, cos θ) for
+# |θ| < FAST_WRAP_LIMIT, so the two give the same bin unless the angle lies within
+# FAST_WRAP_MARGIN of a bin edge (100x that error; 0.2 % of the circle).
+FAST_WRAP_MARGIN = 1e-4
+FAST_WRAP_LIMIT = 64.0
+
+
 def angle_bin(theta: jax.Array) -> jax.Array:
-    """Angle bin in 0..59 of ``theta`` [...], wrapped first (bin 0 is the gap)."""
-    return wrapped_angle_bin(task.wrap_angle(theta))
+    """Angle bin in 0..59 of ``theta`` [...], wrapped first (bin 0 is the gap).
+
+    The bin of the listing's wrap, atan2(sin θ, cos θ). On a scalar ``theta`` (the
+    learner's step) that wrap is computed only near a bin edge: libm's atan2, sin
+    and cos were a third of a tabular step's time, and a plain subtraction of 2π
+    gives the same bin everywhere else.
+    """
+    if jnp.ndim(theta) != 0:
+        return wrapped_angle_bin(task.wrap_angle(theta))
+    grid = angle_grid()
+    h = float(grid[1] - grid[0])
+    fast = theta - 2.0 * math.pi * jnp.round(theta / (2.0 * math.pi))
+    u = (fast - float(grid[0])) / h
+    clear = (jnp.abs(u - jnp.round(u)) * h > FAST_WRAP_MARGIN) & (
+        jnp.abs(theta) < FAST_WRAP_LIMIT)  # False for NaN: the listing's wrap
+    return jax.lax.cond(clear, wrapped_angle_bin,
+                        lambda a: wrapped_angle_bin(task.wrap_angle(theta)), fast)
 
 
 def wrapped_angle_bin(a: jax.Array) -> jax.Array:

@@ -81,6 +81,29 @@ def test_angle_bins_match_listing_and_spec():
     )
 
 
+def test_scalar_angle_bin_equals_the_listing_wrap_at_every_edge():
+    """The learner's scalar path (a subtraction of 2π away from bin edges) gives the
+    listing's bin, atan2(sin θ, cos θ), also for θ a few ulps from an edge after
+    one or two turns, where the two wraps round differently."""
+    grid = Q.angle_grid()
+    thetas = []
+    for turns in (-2, -1, 0, 1, 2):
+        centre = grid.astype(np.float64) + 2 * math.pi * turns
+        for ulps in range(-3, 4):
+            thetas.append(np.float32(centre) + ulps * np.spacing(np.float32(centre)))
+    thetas = np.concatenate(thetas + [np.float32([np.nan, 70.0, -1e5, 3.1415927])])
+    bins = jax.jit(jax.vmap(lambda t: jax.lax.cond(
+        True, Q.angle_bin, Q.angle_bin, t)))  # cond: the scalar path under vmap
+    scalar = np.array([int(Q.angle_bin(jnp.float32(t))) for t in thetas[:40]])
+    listing = np.asarray(Q.wrapped_angle_bin(task.wrap_angle(jnp.asarray(thetas))))
+    np.testing.assert_array_equal(scalar, listing[:40])
+    np.testing.assert_array_equal(np.asarray(bins(jnp.asarray(thetas))), listing)
+    # The edge cases are real: the bare subtraction alone gives other bins there.
+    fast = thetas - np.float32(2 * math.pi) * np.round(thetas / np.float32(2 * math.pi))
+    plain = np.asarray(Q.wrapped_angle_bin(jnp.asarray(fast, jnp.float32)))
+    assert np.sum(plain[:-4] != listing[:-4]) > 0
+
+
 def test_velocity_bins_match_listing_and_spec():
     grid = Q.velocity_grid()
     assert (grid[0], grid[-1]) == (-8.0, 8.0)
