@@ -4,6 +4,7 @@
     python benchmarks/neatq_walker.py --throughput     # whole generations vs physics
     python benchmarks/neatq_walker.py --seeds 0 1 2 3 4  # time to the first walk
     python benchmarks/neatq_walker.py --compile       # compile times
+    python benchmarks/neatq_walker.py --cpu-profile   # kernels, runtime, libm
 
 ``--profile`` runs each phase of the engine's step alone on one selection group's
 lanes, on the population of generation ``--generation`` of a real run
@@ -17,6 +18,10 @@ the time to the walk (the cold process less the solution's evaluation after it).
 compilation cache off (XLA options through ``XLA_FLAGS``), runs ``--generations``
 generations with it, then compiles NEAT's ``init`` and ``tell`` with three option
 sets.
+``--cpu-profile`` runs two warm generations, traces the next one with
+``jax.profiler`` (kernel launches per loop iteration, the top kernels) and samples
+the following ``--generations`` with Linux ``perf`` where it is installed (the share
+of XLA's kernels, its runtime, libm, Python; benchmarks/_cpu_profile.py).
 The config is ``--config`` (default: the thesis comparison config).
 """
 
@@ -41,6 +46,7 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _cpu_profile import print_kernels, print_perf  # noqa: E402
 from _machine import own_cache_env, print_machine  # noqa: E402
 from _walker_profile import lane_sweep, profile  # noqa: E402
 
@@ -151,6 +157,18 @@ def run_throughput(args) -> None:
     print(f"  physics alone, {lanes} lanes, one device: {phys / 1e6:.2f} M steps/s; "
           f"engine per device {steps / play / devices / 1e6:.2f} M/s = "
           f"{steps / play / devices / phys:.2f} of physics")
+
+
+def run_cpu_profile(args) -> None:
+    """Kernel launches of one warm generation, then perf's split of the next."""
+    program = _program(args.config, args.overrides)
+    state = program.initial_state()
+    for gen in (1, 2):  # the first compiles; the second warms caches
+        state, _ = program.run_step(state, gen)
+    lanes = program.engine.num_lanes(program.neat.pop_size) // program.engine.groups
+    print(f"{args.config}: {program.engine.groups} groups of {lanes} lanes")
+    state = print_kernels(program, state, 3, lanes)
+    print_perf(program, state, 4, args.generations)
 
 
 def run_compile(args) -> None:
@@ -275,6 +293,7 @@ def main() -> None:
     parser.add_argument("--generations", type=int, default=6)
     parser.add_argument("--seeds", type=int, nargs="+")
     parser.add_argument("--compile", action="store_true")
+    parser.add_argument("--cpu-profile", action="store_true")
     args = parser.parse_args()
     print_machine()
     if args.profile:
@@ -285,8 +304,12 @@ def main() -> None:
         run_seeds(args)
     if args.compile:
         run_compile(args)
-    if not (args.profile or args.throughput or args.seeds or args.compile):
-        parser.error("give --profile, --throughput, --seeds or --compile")
+    if args.cpu_profile:
+        run_cpu_profile(args)
+    if not (args.profile or args.throughput or args.seeds or args.compile
+            or args.cpu_profile):
+        parser.error("give --profile, --throughput, --seeds, --compile or "
+                     "--cpu-profile")
 
 
 if __name__ == "__main__":

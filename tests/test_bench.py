@@ -197,13 +197,18 @@ def test_seeds_script_checks_every_variant_before_training(tmp_path):
     assert proc.stdout == "" and not out.exists()
 
 
-def _walker_profile():
-    """benchmarks/_walker_profile.py as a module."""
+def _bench_module(name: str):
+    """benchmarks/NAME.py, imported by path."""
     spec = importlib.util.spec_from_file_location(
-        "_walker_profile", ROOT / "benchmarks" / "_walker_profile.py")
+        f"neatq_bench{name}", ROOT / "benchmarks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _walker_profile():
+    """benchmarks/_walker_profile.py as a module."""
+    return _bench_module("_walker_profile")
 
 
 def test_loop_ops_counts_the_outer_and_nested_loop_bodies():
@@ -224,3 +229,44 @@ def test_loop_ops_counts_the_outer_and_nested_loop_bodies():
     assert small[0] >= 1 and small[1] == 0
     assert big[0] > small[0] and big[1] == 0
     assert inner[1] >= 1  # the inner while's body
+
+
+def _cpu_profile():
+    """benchmarks/_cpu_profile.py as a module."""
+    return _bench_module("_cpu_profile")
+
+
+def test_perf_report_is_split_into_components():
+    """`perf report --sort dso` lines go to their component; headers are skipped."""
+    report = "\n".join([
+        "# Samples: 8K of event 'cpu-clock'",
+        "#   Overhead  Shared Object",
+        "    56.39%  [JIT] tid 13697",
+        "    18.69%  libjax_common.so",
+        "    11.01%  libm.so.6",
+        "     5.64%  libc.so.6",
+        "     0.72%  [kernel.kallsyms]",
+        "",
+    ])
+    shares = _cpu_profile().parse_perf_dso(report)
+    assert shares == {
+        "XLA's compiled kernels": 56.39,
+        "XLA's runtime (thunk dispatch, thread pool, TopK)": 18.69,
+        "libm (sin, cos, called per element)": 11.01,
+        "libc (memory copies, malloc)": 5.64,
+        "other": 0.72,
+    }
+
+
+def test_kernel_table_counts_every_launch_of_a_loop_body(tmp_path):
+    """A traced loop of 7 iterations: its body's kernel is counted 7 times, and
+    exclusive times are never negative."""
+    fn = jax.jit(lambda x, n: jax.lax.fori_loop(
+        0, n, lambda i, y: jnp.sin(y) * 2.0 + i.astype(jnp.float32), x))
+    x = jnp.ones((4096,), jnp.float32)
+    jax.block_until_ready(fn(x, 7))
+    with jax.profiler.trace(str(tmp_path)):
+        jax.block_until_ready(fn(x, 7))
+    excl, calls = _cpu_profile().kernel_table(str(tmp_path))
+    assert 7 in calls.values(), calls
+    assert all(v >= 0 for v in excl.values())
