@@ -176,12 +176,12 @@ def run_compile(args) -> None:
     the throughput of the program compiled so."""
     jax.config.update("jax_enable_compilation_cache", False)
     program = _program(args.config, args.overrides)
-    state = program.initial_state()
     t0 = time.perf_counter()
-    lowered = _run_groups.lower(*program._args0)
+    lowered = _run_groups.lower(*program.generation_args())
     t1 = time.perf_counter()
     program._compiled = lowered.compile()
     t2 = time.perf_counter()
+    state = program.initial_state()  # compiled already: no background compile
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     print(f"  trace and lower {t1 - t0:.2f} s, compile {t2 - t1:.2f} s")
     steps = wall = 0.0

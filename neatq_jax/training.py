@@ -143,29 +143,42 @@ class ProgressHook(Hook):
         self.progress.finish()
 
 
-# JAX reports how long it traces, lowers and compiles each program; the sum is
-# this process's compile time (a persistent-cache hit skips the compile).
+# JAX reports how long it traces, lowers and compiles each program, when each
+# ends; the wall time they cover is this process's compile time (a
+# persistent-cache hit skips the compile). Programs may compile on two threads at
+# once (the trainer's background compile), so overlapping spans count once.
 _COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
                    "/jax/core/compile/jaxpr_to_mlir_module_duration",
                    "/jax/core/compile/backend_compile_duration")
-_compiled = {"seconds": 0.0, "listening": False}
+_compiled: dict[str, Any] = {"spans": [], "listening": False}
 _lock = threading.Lock()
 
 
 def _on_event(name: str, seconds: float, **_: Any) -> None:
     if name in _COMPILE_EVENTS:
+        end = time.perf_counter()
         with _lock:
-            _compiled["seconds"] += seconds
+            _compiled["spans"].append((end - seconds, end))
+
+
+def covered_seconds(spans: list[tuple[float, float]]) -> float:
+    """Length of the union of the ``(start, end)`` time spans."""
+    total, reach = 0.0, -float("inf")
+    for start, end in sorted(spans):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
 
 
 def compile_seconds() -> float:
-    """JAX's compile time in this process since :func:`compile_seconds` was first
-    called (it starts listening then)."""
+    """Wall seconds JAX spent compiling in this process (overlaps once) since
+    :func:`compile_seconds` was first called (it starts listening then)."""
     with _lock:
         if not _compiled["listening"]:
             jax.monitoring.register_event_duration_secs_listener(_on_event)
             _compiled["listening"] = True
-        return _compiled["seconds"]
+        return covered_seconds(_compiled["spans"])
 
 
 class Clock:

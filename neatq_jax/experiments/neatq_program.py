@@ -23,6 +23,7 @@ statistics: one pytree, checkpointed.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from functools import partial
@@ -180,9 +181,11 @@ class NeatQProgram(training.SolvingGenerations):
         ``best``: the highest-scoring network so far with its learned weights;
         ``obs_stats``: the running observation statistics.
         """
+        self._args0 = self.generation_args()
+        if self._compiled is None:  # overlaps NEAT's compiles below (two cores)
+            self._compiled = InBackground(compiled_groups, self._args0)
         neat_state = on_default_device(G.init(self.k_init, self.neat))
-        self._args0 = _abstract(self._group_args(
-            neat_state.population, self._gen_key(1), self._obs0()))
+        _compile_tell(neat_state, self.neat)
         genome = jax.tree.map(lambda x: np.zeros(x.shape[1:], x.dtype),
                               neat_state.population)
         trace = np.zeros((self.spec.max_steps, len(self.spec.trace_fields)), np.float32)
@@ -196,6 +199,11 @@ class NeatQProgram(training.SolvingGenerations):
                      "score": np.asarray(-np.inf, np.float32)},
             "obs_stats": jax.device_get(self._obs0()),
         }
+
+    def generation_args(self) -> tuple:
+        """The generation program's arguments, abstract (shapes and statics)."""
+        pop = G.init.eval_shape(self.k_init, self.neat).population
+        return _abstract(self._group_args(pop, self._gen_key(1), self._obs0()))
 
     def _obs0(self) -> observe.ObsStats:
         return observe.initial_stats(self.spec.n_obs)
@@ -218,7 +226,9 @@ class NeatQProgram(training.SolvingGenerations):
 
     def _play(self, pop: G.Population, gen: int, stats: Any) -> NQ.GenerationResult:
         """The generation's episodes: compiled on first use, run on the mesh."""
-        if self._compiled is None:
+        if isinstance(self._compiled, InBackground):
+            self._compiled = self._compiled.result()
+        elif self._compiled is None:
             self._compiled = compiled_groups(self._args0)
         out = call_placed(self._compiled, pop, self._gen_key(gen), self.hp,
                           self.params, stats)
@@ -410,6 +420,42 @@ def compiled_groups(args: tuple) -> Any:
     if key not in _GROUP_PROGRAMS:
         _GROUP_PROGRAMS[key] = _run_groups.lower(*args).compile()
     return _GROUP_PROGRAMS[key]
+
+
+class InBackground:
+    """``fn(*args)`` on a daemon thread; :meth:`result` waits and re-raises.
+
+    XLA's compile releases the GIL and is mostly single-threaded, so on two cores
+    the generation program compiles while the main thread compiles NEAT's.
+    """
+
+    def __init__(self, fn: Callable[..., Any], *args: Any):
+        self._out: Any = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(fn, args),
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self, fn: Callable[..., Any], args: tuple) -> None:
+        try:
+            self._out = fn(*args)
+        except BaseException as error:  # re-raised in the caller's thread
+            self._error = error
+
+    def result(self) -> Any:
+        """``fn``'s return value, once it is done."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._out
+
+
+def _compile_tell(state: G.NeatState, neat: G.NeatParams) -> None:
+    """Compile NEAT's ``tell`` for ``state``'s shapes now, by running it on zero
+    fitness (the result is dropped), so generation 1 does not wait for it."""
+    # Committed, as the generation's fitness is: else the call compiles anew.
+    fitness = on_default_device(jnp.zeros((neat.pop_size,), jnp.float32))
+    jax.block_until_ready(G.tell(state, fitness, None, neat))
 
 
 def _as_arrays(tree: Any) -> Any:

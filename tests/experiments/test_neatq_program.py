@@ -2,6 +2,7 @@
 without recompiling, random bits hashed without loops, few programs in a fresh
 process, Darwinian inheritance, and the greedy success test."""
 
+import importlib
 import json
 import re
 import subprocess
@@ -11,6 +12,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from _shared_runs import RUNS
 from _tasks import biased_population
 
@@ -90,6 +92,29 @@ def test_the_generation_program_hashes_random_bits_without_loops(tmp_path):
     drawn = [name for name in loops
              if re.search(r"jit\((_threefry\w*|_uniform)\)[^()]*/while$", name)]
     assert not drawn, drawn
+
+
+def test_neat_tell_compiles_before_generation_one_and_only_once(tmp_path):
+    """``initial_state`` compiles NEAT's ``tell`` (the generation program compiles
+    meanwhile on a background thread), and generation 1's ``tell`` reuses it: its
+    arguments match, committed fitness included (an uncommitted one compiles
+    again). A population size no other test uses keeps the cache cold."""
+    tell = importlib.import_module("neatq_jax.genome.evolve")._tell
+    program = _program(tmp_path, "tell", ["neatq.episodes_per_individual=1",
+                                          "neat.pop_size=23"])
+    before = tell._cache_size()
+    state = program.initial_state()
+    assert tell._cache_size() == before + 1
+    assert isinstance(program._compiled, neatq_program.InBackground)
+    program.run_step(state, 1)
+    assert tell._cache_size() == before + 1
+
+
+def test_a_background_compile_reraises_its_error_in_the_caller():
+    job = neatq_program.InBackground(lambda x: 1 // x, 0)
+    with pytest.raises(ZeroDivisionError):
+        job.result()
+    assert neatq_program.InBackground(lambda x: x + 1, 2).result() == 3
 
 
 COUNT_PROGRAMS = """
