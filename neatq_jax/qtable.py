@@ -79,7 +79,7 @@ def angle_bin(theta: jax.Array) -> jax.Array:
     clear = (jnp.abs(u - jnp.round(u)) * h > FAST_WRAP_MARGIN) & (
         jnp.abs(theta) < FAST_WRAP_LIMIT)  # False for NaN: the listing's wrap
     return jax.lax.cond(clear, wrapped_angle_bin,
-                        lambda a: wrapped_angle_bin(task.wrap_angle(theta)), fast)
+                        lambda _: wrapped_angle_bin(task.wrap_angle(theta)), fast)
 
 
 def wrapped_angle_bin(a: jax.Array) -> jax.Array:

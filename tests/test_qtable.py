@@ -92,8 +92,7 @@ def test_scalar_angle_bin_equals_the_listing_wrap_at_every_edge():
         for ulps in range(-3, 4):
             thetas.append(np.float32(centre) + ulps * np.spacing(np.float32(centre)))
     thetas = np.concatenate(thetas + [np.float32([np.nan, 70.0, -1e5, 3.1415927])])
-    bins = jax.jit(jax.vmap(lambda t: jax.lax.cond(
-        True, Q.angle_bin, Q.angle_bin, t)))  # cond: the scalar path under vmap
+    bins = jax.jit(jax.vmap(Q.angle_bin))  # each θ a scalar: the fast path, vmapped
     scalar = np.array([int(Q.angle_bin(jnp.float32(t))) for t in thetas[:40]])
     listing = np.asarray(Q.wrapped_angle_bin(task.wrap_angle(jnp.asarray(thetas))))
     np.testing.assert_array_equal(scalar, listing[:40])
