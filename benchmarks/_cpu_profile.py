@@ -17,6 +17,7 @@ from __future__ import annotations
 import collections
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -123,7 +124,7 @@ def print_perf(program, state, first_gen: int, generations: int):
         for gen in range(first_gen, first_gen + generations):
             state, _ = program.run_step(state, gen)
         wall = time.perf_counter() - t0
-        proc.send_signal(2)  # SIGINT: perf writes its data and exits
+        proc.send_signal(signal.SIGINT)  # perf writes its data and exits
         _, err = proc.communicate(timeout=60)
         if proc.returncode not in (0, -2, 130) or not os.path.exists(data):
             print(f"  CPU samples: skipped (perf record failed: {err.strip()[-200:]})")
