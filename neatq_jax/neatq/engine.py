@@ -334,7 +334,6 @@ def _step(s: Setup, carry: Carry) -> Carry:
                                       & ~lanes.ended)
     lanes, weights_ok = _learn(s, lanes, indiv, q)
     lanes, st = _act(s, lanes, fwd, y_out, q, weights_ok, noise, k)
-    solution = _record_solution(carry.solution, st.success, lanes)
     switching = (lanes.ind >= 0) & ~st.acting
 
     def switch(args):
@@ -346,6 +345,9 @@ def _step(s: Setup, carry: Carry) -> Carry:
         jnp.any(switching) | budget_left, switch,
         lambda args: (*args, carry.counts), (lanes, indiv, carry.started),
     )
+    # After the switch, which leaves acting (so succeeding) lanes as they are:
+    # read before it, the lanes' weights were copied in both its branches.
+    solution = _record_solution(carry.solution, st.success, lanes)
     counts = counts._replace(
         env_steps=counts.env_steps + jnp.sum(st.acting, dtype=jnp.int32),
         lane_steps=counts.lane_steps + s.n_lanes,

@@ -94,6 +94,22 @@ def test_the_generation_program_hashes_random_bits_without_loops(tmp_path):
     assert not drawn, drawn
 
 
+def test_the_step_loop_never_copies_the_lanes_weights(tmp_path):
+    """No loop of the generation program copies the lanes' weights ``[L, N, N]``:
+    the first successful lane is recorded after the switch, so the switch's
+    conditional may update them in place (recorded before it, both of its
+    branches copied them every step)."""
+    program = _program(tmp_path, "loops", ["neatq.episodes_per_individual=2"])
+    program.initial_state()
+    hlo = neatq_program.compiled_groups(program._args0).as_text()
+    lanes = program.engine.num_lanes(program.neat.pop_size) // program.engine.groups
+    n = program.neat.n_max
+    body = hlo.split("\nENTRY ")[0]  # the entry's own copies run once a generation
+    weights = re.findall(rf"= f32\[{lanes},{n},{n}\]\S* copy\(", body)
+    assert f"f32[{lanes},{n},{n}]" in body  # the lanes' weights are in the loop
+    assert not weights, weights
+
+
 def test_neat_tell_compiles_before_generation_one_and_only_once(tmp_path):
     """``initial_state`` compiles NEAT's ``tell`` (the generation program compiles
     meanwhile on a background thread), and generation 1's ``tell`` reuses it: its
