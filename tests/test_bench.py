@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -270,3 +271,33 @@ def test_kernel_table_counts_every_launch_of_a_loop_body(tmp_path):
     excl, calls = _cpu_profile().kernel_table(str(tmp_path))
     assert 7 in calls.values(), calls
     assert all(v >= 0 for v in excl.values())
+
+
+def _walker_policies():
+    """benchmarks/walker_policies.py as a module."""
+    return _bench_module("walker_policies")
+
+
+def test_es_perturbations_are_antithetic_and_stay_on_the_links():
+    es = _walker_policies()
+    mask = jnp.zeros((4, 4), bool).at[0, 2].set(True).at[1, 3].set(True)
+    eps = es.perturbations(mask, jax.random.key(0), 0.1, 3)
+    chex.assert_shape(eps, (6, 4, 4))
+    chex.assert_trees_all_close(eps[:3], -eps[3:])
+    assert float(jnp.abs(jnp.where(mask, 0.0, eps)).max()) == 0.0
+    assert float(jnp.abs(eps[:, 0, 2]).min()) > 0.0
+
+
+def test_es_direction_climbs_a_concave_fitness():
+    """On f(w) = −|w − w*|² the ES direction points towards w*, and the centred
+    ranks span [−0.5, 0.5] whatever the fitness' scale."""
+    es = _walker_policies()
+    ranks = es.centred_ranks(jnp.array([3.0, -7.0, 1e6, 0.5]))
+    chex.assert_trees_all_close(ranks, jnp.array([1 / 6, -0.5, 0.5, -1 / 6]))
+    mask = jnp.ones((2, 2), bool)
+    target, w = jnp.array([[1.0, -2.0], [0.5, 3.0]]), jnp.zeros((2, 2))
+    eps = es.perturbations(mask, jax.random.key(1), 0.1, 200)
+    fitness = -jnp.sum((w[None] + eps - target[None]) ** 2, axis=(1, 2))
+    step = es.es_direction(eps, fitness, 0.1)
+    cosine = jnp.sum(step * target) / jnp.linalg.norm(step) / jnp.linalg.norm(target)
+    assert float(cosine) > 0.9, float(cosine)

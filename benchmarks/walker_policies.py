@@ -1,0 +1,153 @@
+"""Can a frozen walker network walk from most perturbed starts? (issue #13)
+
+    neatq train walker_neatq --out runs/w0          # a frozen walker, seed 0
+    python benchmarks/walker_policies.py runs/w0    # search its weights directly
+
+NEAT+Q's frozen walkers walk 30 s from the standard start but from few perturbed
+ones (angles ±0.05 rad, rates ±0.1 rad/s). This script asks whether that is the
+search's limit or the network's: it takes the run's saved network (its topology
+and weights) and searches its weights directly for robustness, with no NEAT and
+no TD. An evolution strategy (OpenAI-ES: antithetic Gaussian perturbations of
+width σ on the enabled links, centred ranks, Adam steps): each generation every
+perturbation plays greedy, frozen episodes from the same ``--starts`` fresh
+perturbed starts and from the standard one; its fitness is the mean of the time
+walked from the standard start and the mean time walked from the perturbed ones
+(a 30 s walk counts 30 s). The training starts are drawn from their own key, so
+the final test — the 100 perturbed starts of ``neatq evaluate RUN_DIR --perturb
+100``, and the standard start — is on starts the search never saw.
+
+Prints, per generation, how the current weights did on that generation's starts,
+and at the end the held-out rates before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from functools import partial
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from neatq_jax import experiments
+from neatq_jax import genome as G
+from neatq_jax import neatq as NQ
+from neatq_jax.experiments import artefacts
+from neatq_jax.rundir import RunDir
+
+SEARCH_KEY = 0x5EA7C4  # the training starts' key, apart from the evaluation's
+
+
+def load(run_dir: str):
+    """The run's program and its saved network: ``(program, genome, stats)``."""
+    run = RunDir(Path(run_dir))
+    cfg, exp = experiments.load(run.file("config.toml"))
+    if cfg["task"] != "walker_neatq":
+        raise SystemExit(f"{run_dir}: a walker_neatq run is needed, not {cfg['task']}")
+    program = exp.program(cfg, run)
+    data = artefacts.read_network(run)
+    genome = artefacts.genome_of(data, program.neat, run)
+    return program, genome, artefacts.stats_of(data, program.spec.n_obs)
+
+
+def make_judge(program, genome, stats):
+    """``judge(ws [B, N, N], keys [K]) -> (perturbed success [B, K], steps walked
+    [B, K], standard-start steps [B], its success [B])``, every episode frozen and
+    greedy."""
+    kind, iters = genome.node_kind, G.max_iterations(genome)
+    fz, hp = program.frozen, program.hp
+
+    def outcomes(ws, keys, params):
+        b = ws.shape[0]
+        return NQ.frozen_outcomes(
+            ws, jnp.broadcast_to(kind, (b, *kind.shape)),
+            jnp.broadcast_to(iters, (b,)), keys, fz, params, hp, stats)
+
+    @jax.jit
+    def judge(ws, keys):
+        b, k = ws.shape[0], keys.shape[0]
+        rep = jnp.repeat(ws, k, axis=0)
+        out = outcomes(rep, jnp.tile(keys, b), program.setup.perturbed)
+        std = outcomes(ws, jnp.tile(keys[:1], b), program.setup.standard)
+        return (out.success.reshape(b, k), out.length.reshape(b, k), std.length,
+                std.success)
+
+    return judge
+
+
+@partial(jax.jit, static_argnums=3)
+def perturbations(mask: jax.Array, key: jax.Array, sigma: float, pairs: int
+                  ) -> jax.Array:
+    """Antithetic perturbations ``[2 · pairs, N, N]`` of width ``sigma``, zero off
+    ``mask``."""
+    eps = jnp.where(mask, jax.random.normal(key, (pairs, *mask.shape)), 0.0)
+    return jnp.concatenate([eps, -eps]) * sigma
+
+
+def centred_ranks(fitness: jax.Array) -> jax.Array:
+    """Fitness ``[B]`` as ranks spread evenly over [−0.5, 0.5] (ties: by order)."""
+    ranks = jnp.argsort(jnp.argsort(fitness)).astype(jnp.float32)
+    return ranks / (fitness.shape[0] - 1) - 0.5
+
+
+def es_direction(eps: jax.Array, fitness: jax.Array, sigma: float) -> jax.Array:
+    """OpenAI-ES's ascent direction ``[N, N]`` from perturbations ``eps [B, N, N]``
+    and their fitness ``[B]``."""
+    return jnp.tensordot(centred_ranks(fitness), eps, 1) / (eps.shape[0] * sigma)
+
+
+def held_out(judge, w, program, n: int = 100):
+    """Success rates of ``w`` from ``neatq evaluate --perturb n``'s starts and from
+    the standard start."""
+    keys = jax.random.split(artefacts.eval_key(program.cfg["seed"],
+                                               artefacts.PERTURBED_KEY), n)
+    won, _, _, std = jax.device_get(judge(w[None], keys))
+    return float(won.mean()), bool(std[0])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run_dir", help="a solved walker_neatq run directory")
+    ap.add_argument("--generations", type=int, default=60)
+    ap.add_argument("--pairs", type=int, default=24,
+                    help="antithetic perturbation pairs per generation")
+    ap.add_argument("--starts", type=int, default=24,
+                    help="fresh perturbed starts per generation")
+    ap.add_argument("--sigma", type=float, default=0.05, help="perturbation width")
+    ap.add_argument("--lr", type=float, default=0.02, help="Adam's step size")
+    args = ap.parse_args()
+    program, genome, stats = load(args.run_dir)
+    judge = make_judge(program, genome, stats)
+    w = G.dense_weights(genome)
+    mask = NQ.enabled_mask(genome)
+    before = held_out(judge, w, program)
+    print(f"{args.run_dir}: {int(mask.sum())} links; held out before: "
+          f"{before[0]:.0%} of 100 perturbed starts, standard start "
+          f"{'walks' if before[1] else 'falls'}", flush=True)
+    key = jax.random.key(SEARCH_KEY)
+    dt = program.setup.perturbed.physics.dt
+    adam = optax.adam(args.lr)
+    opt = adam.init(w)
+    t0 = time.perf_counter()
+    for gen in range(1, args.generations + 1):
+        k_start, k_noise = jax.random.split(jax.random.fold_in(key, gen))
+        eps = perturbations(mask, k_noise, args.sigma, args.pairs)
+        cands = jnp.concatenate([w[None], w + eps])
+        won, steps, std_steps, _ = judge(cands, jax.random.split(k_start, args.starts))
+        walked = steps.mean(1) * dt
+        fitness = 0.5 * (walked + std_steps * dt)
+        step, opt = adam.update(-es_direction(eps, fitness[1:], args.sigma), opt)
+        w = optax.apply_updates(w, step)
+        print(f"  generation {gen}: {int(won[0].sum())}/{args.starts} perturbed "
+              f"starts walked, {float(walked[0]):.1f} s on average, standard start "
+              f"{float(std_steps[0] * dt):.1f} s ({time.perf_counter() - t0:.0f} s)",
+              flush=True)
+    after = held_out(judge, w, program)
+    print(f"held out after {args.generations} generations: {after[0]:.0%} of 100 "
+          f"perturbed starts, standard start {'walks' if after[1] else 'falls'}")
+
+
+if __name__ == "__main__":
+    main()
