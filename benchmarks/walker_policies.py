@@ -98,13 +98,16 @@ def es_direction(eps: jax.Array, fitness: jax.Array, sigma: float) -> jax.Array:
     return jnp.tensordot(centred_ranks(fitness), eps, 1) / (eps.shape[0] * sigma)
 
 
-def held_out(judge, w, program, n: int = 100):
+def held_out(judge, w, program, batch: int, n: int = 100):
     """Success rates of ``w`` from ``neatq evaluate --perturb n``'s starts and from
-    the standard start."""
+    the standard start, ``w`` evaluated as a batch of ``batch`` copies: a frozen
+    walk can hinge on the last bits of the arithmetic, and a batch of one compiles
+    to other code (scalar) than the search's batches."""
     keys = jax.random.split(artefacts.eval_key(program.cfg["seed"],
                                                artefacts.PERTURBED_KEY), n)
-    won, _, _, std = jax.device_get(judge(w[None], keys))
-    return float(won.mean()), bool(std[0])
+    won, _, _, std = jax.device_get(judge(jnp.broadcast_to(w, (batch, *w.shape)),
+                                          keys))
+    return float(won[0].mean()), bool(std[0])
 
 
 def main() -> None:
@@ -122,7 +125,8 @@ def main() -> None:
     judge = make_judge(program, genome, stats)
     w = G.dense_weights(genome)
     mask = NQ.enabled_mask(genome)
-    before = held_out(judge, w, program)
+    batch = 2 * args.pairs + 1
+    before = held_out(judge, w, program, batch)
     print(f"{args.run_dir}: {int(mask.sum())} links; held out before: "
           f"{before[0]:.0%} of 100 perturbed starts, standard start "
           f"{'walks' if before[1] else 'falls'}", flush=True)
@@ -144,7 +148,7 @@ def main() -> None:
               f"starts walked, {float(walked[0]):.1f} s on average, standard start "
               f"{float(std_steps[0] * dt):.1f} s ({time.perf_counter() - t0:.0f} s)",
               flush=True)
-    after = held_out(judge, w, program)
+    after = held_out(judge, w, program, batch)
     print(f"held out after {args.generations} generations: {after[0]:.0%} of 100 "
           f"perturbed starts, standard start {'walks' if after[1] else 'falls'}")
 
