@@ -18,6 +18,12 @@ the final test — the 100 perturbed starts of ``neatq evaluate RUN_DIR --pertur
 
 Prints, per generation, how the current weights did on that generation's starts,
 and at the end the held-out rates before and after.
+
+    python benchmarks/walker_policies.py runs/w0 --batches 1 2 49
+
+only plays the saved network from the standard start as a batch of 1, 2 and 49
+copies: XLA compiles a batch of one to scalar code that rounds differently, and a
+frozen walk can hinge on that last bit.
 """
 
 from __future__ import annotations
@@ -110,6 +116,18 @@ def held_out(judge, w, program, batch: int, n: int = 100):
     return float(won[0].mean()), bool(std[0])
 
 
+def batch_outcomes(judge, w, program, batches: list[int]) -> None:
+    """Print the standard start's outcome of ``w`` played as a batch of each size
+    (every copy in a batch plays the same episode, with the same result)."""
+    dt = program.setup.standard.physics.dt
+    key = jax.random.split(jax.random.key(SEARCH_KEY), 1)
+    for b in batches:
+        _, _, steps, won = jax.device_get(judge(jnp.broadcast_to(w, (b, *w.shape)),
+                                                key))
+        print(f"  batch of {b}: standard start {'walks' if won[0] else 'falls'} "
+              f"({steps[0] * dt:.2f} s)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir", help="a solved walker_neatq run directory")
@@ -120,10 +138,17 @@ def main() -> None:
                     help="fresh perturbed starts per generation")
     ap.add_argument("--sigma", type=float, default=0.05, help="perturbation width")
     ap.add_argument("--lr", type=float, default=0.02, help="Adam's step size")
+    ap.add_argument("--batches", type=int, nargs="+", metavar="B",
+                    help="only play the saved network from the standard start as "
+                         "a batch of each size B, and stop")
     args = ap.parse_args()
     program, genome, stats = load(args.run_dir)
     judge = make_judge(program, genome, stats)
     w = G.dense_weights(genome)
+    if args.batches:
+        print(f"{args.run_dir}: the saved network, frozen and greedy")
+        batch_outcomes(judge, w, program, args.batches)
+        return
     mask = NQ.enabled_mask(genome)
     batch = 2 * args.pairs + 1
     before = held_out(judge, w, program, batch)
