@@ -48,6 +48,8 @@ SEARCH_KEY = 0x5EA7C4  # the training starts' key, apart from the evaluation's
 
 def load(run_dir: str):
     """The run's program and its saved network: ``(program, genome, stats)``."""
+    if not (Path(run_dir) / "solution.json").is_file():
+        raise SystemExit(f"{run_dir}: no saved network there (solution.json)")
     run = RunDir(Path(run_dir))
     cfg, exp = experiments.load(run.file("config.toml"))
     if cfg["task"] != "walker_neatq":

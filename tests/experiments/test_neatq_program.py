@@ -80,13 +80,19 @@ def test_generations_and_traced_constants_never_recompile(tmp_path):
     assert again.count == 0, again.count
 
 
+def _generation_hlo(tmp_path):
+    """A smoke program and its compiled generation program's optimised HLO (one
+    compile per process: ``compiled_groups`` keeps it)."""
+    program = _program(tmp_path, "loops", ["neatq.episodes_per_individual=2"])
+    program.initial_state()  # sets the generation program's arguments
+    return program, neatq_program.compiled_groups(program._args0).as_text()
+
+
 def test_the_generation_program_hashes_random_bits_without_loops(tmp_path):
     """The generation program lowers JAX's Threefry unrolled (neatq_jax._threefry):
     none of its while loops is a random draw's (JAX's CPU lowering makes one per
     draw, named after the draw's function)."""
-    program = _program(tmp_path, "loops", ["neatq.episodes_per_individual=2"])
-    program.initial_state()  # sets the generation program's arguments
-    hlo = neatq_program.compiled_groups(program._args0).as_text()
+    _, hlo = _generation_hlo(tmp_path)
     loops = re.findall(r' while\(.*op_name="([^"]*)"', hlo)
     assert loops  # the generation's own loops
     drawn = [name for name in loops
@@ -99,9 +105,7 @@ def test_the_step_loop_never_copies_the_lanes_weights(tmp_path):
     the first successful lane is recorded after the switch, so the switch's
     conditional may update them in place (recorded before it, both of its
     branches copied them every step)."""
-    program = _program(tmp_path, "loops", ["neatq.episodes_per_individual=2"])
-    program.initial_state()
-    hlo = neatq_program.compiled_groups(program._args0).as_text()
+    program, hlo = _generation_hlo(tmp_path)
     lanes = program.engine.num_lanes(program.neat.pop_size) // program.engine.groups
     n = program.neat.n_max
     body = hlo.split("\nENTRY ")[0]  # the entry's own copies run once a generation
