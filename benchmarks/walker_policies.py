@@ -24,6 +24,11 @@ and at the end the held-out rates before and after.
 only plays the saved network from the standard start as a batch of 1, 2 and 49
 copies: XLA compiles a batch of one to scalar code that rounds differently, and a
 frozen walk can hinge on that last bit.
+
+    python benchmarks/walker_policies.py runs/w0 --scales 2e-5 2e-3 1 --starts 32
+
+only plays it from 32 starts perturbed by 2·10⁻⁵, 2·10⁻³ and 1 × evaluate's
+perturbation: a walk that a 1 µrad nudge ends is a lucky trajectory, not a gait.
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ import optax
 from neatq_jax import experiments
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
-from neatq_jax.experiments import artefacts
+from neatq_jax.experiments import artefacts, neatq_program
 from neatq_jax.rundir import RunDir
 
 SEARCH_KEY = 0x5EA7C4  # the training starts' key, apart from the evaluation's
@@ -60,10 +65,11 @@ def load(run_dir: str):
     return program, genome, artefacts.stats_of(data, program.spec.n_obs)
 
 
-def make_judge(program, genome, stats):
+def make_judge(program, genome, stats, perturbed=None):
     """``judge(ws [B, N, N], keys [K]) -> (perturbed success [B, K], steps walked
     [B, K], standard-start steps [B], its success [B])``, every episode frozen and
-    greedy."""
+    greedy; ``perturbed``: the perturbed starts' params (default: evaluate's)."""
+    perturbed = program.setup.perturbed if perturbed is None else perturbed
     kind, iters = genome.node_kind, G.max_iterations(genome)
     fz, hp = program.frozen, program.hp
 
@@ -77,7 +83,7 @@ def make_judge(program, genome, stats):
     def judge(ws, keys):
         b, k = ws.shape[0], keys.shape[0]
         rep = jnp.repeat(ws, k, axis=0)
-        out = outcomes(rep, jnp.tile(keys, b), program.setup.perturbed)
+        out = outcomes(rep, jnp.tile(keys, b), perturbed)
         std = outcomes(ws, jnp.tile(keys[:1], b), program.setup.standard)
         return (out.success.reshape(b, k), out.length.reshape(b, k), std.length,
                 std.success)
@@ -130,6 +136,22 @@ def batch_outcomes(judge, w, program, batches: list[int]) -> None:
               f"({steps[0] * dt:.2f} s)")
 
 
+def scale_outcomes(program, genome, stats, scales: list[float], starts: int
+                   ) -> None:
+    """Print the saved network's success rate from ``starts`` perturbed starts at
+    each of ``scales`` × evaluate's perturbation (the same draws, scaled; scale 1
+    with 100 starts is ``neatq evaluate --perturb 100``'s starts)."""
+    w = G.dense_weights(genome)
+    keys = jax.random.split(artefacts.eval_key(program.cfg["seed"],
+                                               artefacts.PERTURBED_KEY), starts)
+    for scale in scales:
+        params = neatq_program.scaled_starts(program.setup.perturbed, scale)
+        won = make_judge(program, genome, stats, params)(w[None], keys)[0]
+        angle, rate = params.start_noise
+        print(f"  scale {scale:g} (±{angle:.2g} rad, ±{rate:.2g} rad/s): walked 30 s "
+              f"from {float(won.mean()):.0%} of {starts} starts", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir", help="a solved walker_neatq run directory")
@@ -143,8 +165,18 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", metavar="B",
                     help="only play the saved network from the standard start as "
                          "a batch of each size B, and stop")
+    ap.add_argument("--scales", type=float, nargs="+", metavar="S",
+                    help="only play the saved network from --starts starts "
+                         "perturbed by S × evaluate's perturbation, for each S, "
+                         "and stop")
     args = ap.parse_args()
+    if args.scales and min(args.scales) <= 0:
+        raise SystemExit(f"--scales: each must be > 0, got {min(args.scales)}")
     program, genome, stats = load(args.run_dir)
+    if args.scales:
+        print(f"{args.run_dir}: the saved network, frozen and greedy")
+        scale_outcomes(program, genome, stats, args.scales, args.starts)
+        return
     judge = make_judge(program, genome, stats)
     w = G.dense_weights(genome)
     if args.batches:

@@ -216,6 +216,8 @@ BAD_SETS = [
     ("success", WALKER, "neatq.success=offline", "one of 'online', 'greedy'"),
     ("trace decay", WALKER, "neatq.trace_decay=1.5",
      "neatq.trace_decay: must be in [0.0, 1.0]"),
+    ("perturbed scale", WALKER, "neatq.greedy_perturbed_scale=0",
+     "neatq.greedy_perturbed_scale: must be > 0.0"),
 ]
 
 

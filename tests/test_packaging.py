@@ -56,3 +56,10 @@ def test_the_license_is_an_spdx_expression():
     assert metadata("neatq-jax")["License-Expression"] == "MIT"
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
     assert project["build-system"]["requires"] == ["setuptools>=77"]
+
+
+def test_every_shipped_config_loads_and_validates():
+    # load() resolves the schema and runs the experiment's own checks.
+    for name, path in experiments.packaged_configs().items():
+        cfg, exp = experiments.load(path)
+        assert cfg["task"] == exp.name or ":" in cfg["task"], name

@@ -23,6 +23,7 @@ statistics: one pytree, checkpointed.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable
@@ -134,6 +135,20 @@ def _iters(pop: G.Population) -> jax.Array:
 
 
 
+def scaled_starts(perturbed: Any, scale: float) -> Any:
+    """The task's perturbed-start params with their ``start_noise`` times ``scale``
+    (the greedy test's ``greedy_perturbed_scale``); a task whose params carry no
+    ``start_noise`` admits only scale 1."""
+    if scale == 1.0:
+        return perturbed
+    noise = getattr(perturbed, "start_noise", None)
+    if noise is None or not dataclasses.is_dataclass(perturbed):
+        raise C.ConfigError("neatq.greedy_perturbed_scale: this task's params have "
+                            "no start_noise to scale; leave it at 1")
+    return dataclasses.replace(perturbed, start_noise=tuple(
+        scale * float(x) for x in noise))
+
+
 def candidate_keys(key: jax.Array, starts: int) -> jax.Array:
     """``starts`` reset keys of one greedy test."""
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(starts))
@@ -160,6 +175,8 @@ class NeatQProgram(training.SolvingGenerations):
         self.greedy_starts = cfg["neatq"]["greedy_episodes"]
         self.robust_episodes = cfg["neatq"]["greedy_perturbed"]
         self.robust_rate = cfg["neatq"]["greedy_perturbed_rate"]
+        self.robust_starts = scaled_starts(setup.perturbed,
+                                           cfg["neatq"]["greedy_perturbed_scale"])
         self.score = cfg["neatq"]["score"]
         self.score_episodes = cfg["neatq"]["score_episodes"]
         key = jax.random.key(cfg["seed"])
@@ -270,7 +287,8 @@ class NeatQProgram(training.SolvingGenerations):
                      stats: Any) -> dict[str, Any]:
         """Every individual's learned network, frozen, from ``greedy_starts``
         standard starts; those that pass all, also from ``greedy_perturbed``
-        perturbed starts (a success rate of ``greedy_perturbed_rate`` needed)."""
+        perturbed starts, ``greedy_perturbed_scale`` × the task's perturbation in
+        size (a success rate of ``greedy_perturbed_rate`` needed)."""
         t0 = time.perf_counter()
         key = jax.random.fold_in(self._gen_key(gen), 0x6EED)
         out = self._frozen_test(pop.node_kind, _iters(pop), res.weights,
@@ -282,11 +300,8 @@ class NeatQProgram(training.SolvingGenerations):
                 "episodes": out["episodes"]}
         if self.robust_episodes and passed.any():
             idx = np.flatnonzero(passed)
-            robust = self._frozen_test(
-                pop.node_kind[idx], _iters(pop)[idx], res.weights[idx],
-                candidate_keys(jax.random.fold_in(key, 1), self.robust_episodes),
-                self.setup.perturbed, stats)
-            rate = robust["success"].mean(-1)
+            rate, robust = self._robust_rates(pop, res, idx,
+                                              jax.random.fold_in(key, 1), stats)
             test["passed"] = passed.copy()
             test["passed"][idx] = rate >= self.robust_rate
             test["robust_rate"] = float(rate.max())
@@ -294,6 +309,25 @@ class NeatQProgram(training.SolvingGenerations):
             test["episodes"] += robust["episodes"]
         test["seconds"] = time.perf_counter() - t0
         return test
+
+    def _robust_rates(self, pop: G.Population, res: NQ.GenerationResult,
+                      idx: np.ndarray, key: jax.Array, stats: Any
+                      ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Success rates ``[len(idx)]`` of the learned networks ``idx`` from
+        ``greedy_perturbed`` perturbed starts, and the test's outcomes.
+
+        The candidates are padded to a power-of-two count (repeating them),
+        so the test compiles once per size class, not once per number of
+        networks that passed; the padding's episodes are not counted.
+        """
+        padded = np.resize(idx, 1 << (len(idx) - 1).bit_length())
+        out = self._frozen_test(pop.node_kind[padded], _iters(pop)[padded],
+                                res.weights[padded],
+                                candidate_keys(key, self.robust_episodes),
+                                self.robust_starts, stats)
+        won = out["success"][: len(idx)]
+        steps = out["steps"][: len(idx)]
+        return won.mean(-1), {"env_steps": int(steps.sum()), "episodes": won.size}
 
     def _robust_returns(self, pop, res, gen, stats, test) -> np.ndarray:
         """Frozen greedy returns ``[P, k]`` from ``score_episodes`` perturbed starts
@@ -319,7 +353,8 @@ class NeatQProgram(training.SolvingGenerations):
                                      jnp.tile(keys, k), self.frozen, params,
                                      self.hp, stats))
         return {"success": out.success.reshape(k, n), "returns": out.ret.reshape(k, n),
-                "env_steps": int(out.length.sum()), "episodes": n * k}
+                "steps": out.length.reshape(k, n), "env_steps": int(out.length.sum()),
+                "episodes": n * k}
 
     def _solution(self, pop, res, test, gen, stats) -> dict[str, Any] | None:
         """The solution record of generation ``gen``, or None if unsolved."""
@@ -524,6 +559,7 @@ class NeatQExperiment:
         spec = base.episode_spec(setup.task, setup.params)
         sections.validate_engine(cfg, neat.pop_size, spec.has_success)
         resources.check_neatq(cfg, neat, spec, engine_config(cfg))
+        scaled_starts(setup.perturbed, cfg["neatq"]["greedy_perturbed_scale"])
         bounds = (len(setup.scaling.low), len(setup.scaling.high))
         if setup.scaling.mode == "clip" and bounds != (spec.n_obs, spec.n_obs):
             raise C.ConfigError(

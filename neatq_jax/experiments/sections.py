@@ -134,6 +134,9 @@ def neatq_section(episodes_per_individual: int, lanes: int, *,
             "pass the standard ones (0: none)", lo=0),
         "greedy_perturbed_rate": C.probability(
             0.5, "greedy test: the success rate needed over the perturbed starts"),
+        "greedy_perturbed_scale": C.positive(
+            1.0, "greedy test: the perturbed starts' size, as a fraction of the "
+            "task's robustness perturbation (neatq evaluate --perturb's)"),
         "score": C.choice(
             score, ("learning", "greedy", "robust"), "what NEAT's fitness measures: "
             "the learning episodes' mean return (NEAT+Q); or the learned network's "

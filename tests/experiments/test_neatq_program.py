@@ -8,7 +8,9 @@ import re
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -201,6 +203,43 @@ def test_greedy_test_never_accepts_a_network_that_fails_frozen(tmp_path):
     assert not record["solved"] and record["greedy_passed"] == 0
     assert record["greedy_episodes"] == prog.neat.pop_size
     assert not prog.done(state)
+
+
+def test_the_robust_test_compiles_once_per_size_class_on_scaled_starts(tmp_path,
+                                                                      capsys):
+    # Networks passing the standard start get the perturbed starts; their count
+    # varies by generation and is padded, so 3 and then 4 of them share a program.
+    prog = _program(tmp_path, "robust", ["neatq.success=greedy",
+                                         "neatq.greedy_perturbed=3",
+                                         "neatq.greedy_perturbed_scale=0.001"])
+    assert prog.setup.perturbed.start_noise == (0.1, 0.1)  # evaluate's stay
+    chex.assert_trees_all_close(prog.robust_starts.start_noise, (1e-4, 1e-4))
+    state = prog.initial_state()
+    prog._compiled.result()  # the generation's background compile, not counted
+    pop, stats = state["neat"].population, state["obs_stats"]
+    res = SimpleNamespace(weights=neatq_program._dense(pop))
+    key = jax.random.key(7)
+    played = []
+    test = prog._frozen_test
+    prog._frozen_test = lambda *args: played.append(args[4]) or test(*args)
+    three = prog._robust_rates(pop, res, np.array([0, 1, 2]), key, stats)
+    with COUNTER as compiles:
+        four = prog._robust_rates(pop, res, np.array([0, 1, 2, 5]), key, stats)
+    assert compiles.count == 0
+    assert played == [prog.robust_starts] * 2
+    chex.assert_trees_all_equal(four[0][:3], three[0])
+    assert (three[1]["episodes"], four[1]["episodes"]) == (9, 12)
+    alone = test(pop.node_kind[:3], neatq_program._iters(pop)[:3], res.weights[:3],
+                 neatq_program.candidate_keys(key, 3), prog.robust_starts, stats)
+    assert three[1]["env_steps"] == alone["env_steps"]  # the padding is not counted
+    # A user task without start_noise cannot scale it: one line, nothing written.
+    cfg = tmp_path / "coin.toml"
+    cfg.write_text('task = "_tasks:Coin"\n[neatq]\ngreedy_perturbed_scale = 0.5\n')
+    out = tmp_path / "run"
+    assert cli.main(["train", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no start_noise to scale" in err, err
+    assert not out.exists()
 
 
 # The NEAT sizes of the smoke pendulum config: NEAT's programs are shared.
