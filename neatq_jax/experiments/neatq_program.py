@@ -134,7 +134,6 @@ def _iters(pop: G.Population) -> jax.Array:
     return jax.vmap(G.max_iterations)(pop)
 
 
-
 def scaled_starts(perturbed: Any, scale: float) -> Any:
     """The task's perturbed-start params with their ``start_noise`` times ``scale``
     (the greedy test's ``greedy_perturbed_scale``); a task whose params carry no

@@ -205,7 +205,7 @@ def test_greedy_test_never_accepts_a_network_that_fails_frozen(tmp_path):
     assert not prog.done(state)
 
 
-def test_the_robust_test_compiles_once_per_size_class_on_scaled_starts(tmp_path,
+def test_the_robust_test_plays_scaled_starts_and_compiles_once_per_size(tmp_path,
                                                                       capsys):
     # Networks passing the standard start get the perturbed starts; their count
     # varies by generation and is padded, so 3 and then 4 of them share a program.
