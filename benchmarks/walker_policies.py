@@ -19,6 +19,10 @@ the final test — the 100 perturbed starts of ``neatq evaluate RUN_DIR --pertur
 Prints, per generation, how the current weights did on that generation's starts,
 and at the end the held-out rates before and after.
 
+With ``--save OUT`` the searched weights become ``OUT/solution.json`` (with the
+run's config), so ``neatq evaluate OUT --perturb 1000`` can judge them on more
+starts than the search's final test.
+
     python benchmarks/walker_policies.py runs/w0 --batches 1 2 49
 
 only plays the saved network from the standard start as a batch of 1, 2 and 49
@@ -152,6 +156,21 @@ def scale_outcomes(program, genome, stats, scales: list[float], starts: int
               f"from {float(won.mean()):.0%} of {starts} starts", flush=True)
 
 
+def save_network(run: RunDir, program, genome, stats, w: jax.Array, source: str,
+                 note: str) -> None:
+    """Make the fresh run directory ``run`` hold the source run's config and the
+    searched weights ``w [N, N]`` as its ``solution.json``, so that ``neatq
+    evaluate`` judges them on its own."""
+    run.write_config(program.cfg)
+    searched = G.write_back_weights(genome, w)
+    data = artefacts.network_json(searched, program, solved=True,
+                                  generation=0, score=None, stats=stats)
+    run.write_json("solution.json", {**data, "searched_from": source,
+                                     "searched_by": note})
+    print(f"saved the searched network: {run.path} (neatq evaluate {run.path} "
+          "--perturb 100)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir", help="a solved walker_neatq run directory")
@@ -165,6 +184,9 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", metavar="B",
                     help="only play the saved network from the standard start as "
                          "a batch of each size B, and stop")
+    ap.add_argument("--save", metavar="DIR",
+                    help="write the searched network to a new run directory DIR "
+                         "(the run's config, the weights as solution.json)")
     ap.add_argument("--scales", type=float, nargs="+", metavar="S",
                     help="only play the saved network from --starts starts "
                          "perturbed by S × evaluate's perturbation, for each S, "
@@ -179,6 +201,11 @@ def main() -> None:
         return
     judge = make_judge(program, genome, stats)
     w = G.dense_weights(genome)
+    out = None
+    if args.save and not args.batches:  # before the search: a taken one fails now
+        if Path(args.save).exists():
+            raise SystemExit(f"--save: {args.save} exists; give a new directory")
+        out = RunDir.create(args.save, label="--save")
     if args.batches:
         print(f"{args.run_dir}: the saved network, frozen and greedy")
         batch_outcomes(judge, w, program, args.batches)
@@ -210,6 +237,11 @@ def main() -> None:
     after = held_out(judge, w, program, batch)
     print(f"held out after {args.generations} generations: {after[0]:.0%} of 100 "
           f"perturbed starts, standard start {'walks' if after[1] else 'falls'}")
+    if out is not None:
+        save_network(out, program, genome, stats, w, args.run_dir,
+                     f"walker_policies.py --generations {args.generations} --pairs "
+                     f"{args.pairs} --starts {args.starts} --sigma {args.sigma} "
+                     f"--lr {args.lr}")
 
 
 if __name__ == "__main__":
