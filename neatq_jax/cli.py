@@ -114,6 +114,10 @@ def _evaluate_parser(sub: argparse._SubParsersAction) -> None:
         "--perturb", type=int, metavar="N",
         help="NEAT+Q: N frozen greedy episodes from perturbed starts (walker: angles "
         "±0.05 rad, rates ±0.1 rad/s; pendulum: ±0.1 rad, ±0.1 rad/s); default 100")
+    evaluate.add_argument(
+        "--perturb-scale", type=float, default=1.0, metavar="S",
+        help="NEAT+Q: the perturbed starts at S × that size (e.g. 2e-4: ±10 µrad "
+        "for the walker; a walk that such a nudge ends is no gait); default 1")
     evaluate.add_argument("--out", metavar="FILE",
                           help="also write the JSON to FILE (nothing else is written)")
 
@@ -323,15 +327,20 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise C.ConfigError(f"{path}: not a run directory (no config.toml)")
     if args.perturb is not None and args.perturb < 1:
         raise C.ConfigError(f"--perturb: must be >= 1, got {args.perturb}")
+    if not args.perturb_scale > 0:  # NaN too
+        raise C.ConfigError(f"--perturb-scale: must be > 0, got {args.perturb_scale}")
     with runlock.reading(path, "evaluate"):
         run = RunDir(path)
         with resources.without_memory_check():  # judged here, maybe trained bigger
             cfg, exp = experiments.load(run.file("config.toml"))
         if args.perturb is not None and not exp.neatq:
             raise C.ConfigError(f"--perturb: only for NEAT+Q runs, not {cfg['task']}")
+        if args.perturb_scale != 1.0 and not exp.neatq:
+            raise C.ConfigError("--perturb-scale: only for NEAT+Q runs, not "
+                                f"{cfg['task']}")
         if args.perturb is not None:
             resources.check_perturb(cfg["neat"]["n_max"], args.perturb)
-        result = exp.evaluate(run, cfg, args.perturb or 100)
+        result = exp.evaluate(run, cfg, args.perturb or 100, args.perturb_scale)
     print(dumps(result))
     if args.out:
         write_atomic(Path(args.out).absolute(), (dumps(result) + "\n").encode())

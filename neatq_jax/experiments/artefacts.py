@@ -179,9 +179,11 @@ def _network_size(genome: G.Genome) -> tuple[jax.Array, jax.Array]:
 
 
 def judge_network(genome: G.Genome, program: Any, stats: Any, run: RunDir | None,
-                  perturb: int = PERTURBED_EPISODES) -> dict[str, Any]:
+                  perturb: int = PERTURBED_EPISODES, starts: Any = None
+                  ) -> dict[str, Any]:
     """Frozen ``greedy``, ``exploring`` and ``perturbed`` results of a network
-    (``stats``: the observation statistics it ran with).
+    (``stats``: the observation statistics it ran with; ``starts``: the perturbed
+    starts' params, by default the task's).
 
     The greedy episode's trace goes to ``run``'s ``trajectory.csv`` (if ``run``).
     """
@@ -201,20 +203,22 @@ def judge_network(genome: G.Genome, program: Any, stats: Any, run: RunDir | None
                  "success_rate": float(np.mean(won[1:])),
                  "mean_return": float(np.mean(np.sum(rewards[1:], axis=-1)))}
     return {"greedy": greedy, "exploring": exploring,
-            "perturbed": perturbed(genome, program, stats, perturb)}
+            "perturbed": perturbed(genome, program, stats, perturb, starts)}
 
 
-def perturbed(genome: G.Genome, program: Any, stats: Any, episodes: int
-              ) -> dict[str, Any]:
-    """Success rate of ``episodes`` frozen greedy episodes from perturbed starts."""
+def perturbed(genome: G.Genome, program: Any, stats: Any, episodes: int,
+              starts: Any = None) -> dict[str, Any]:
+    """Success rate of ``episodes`` frozen greedy episodes from perturbed starts
+    (``starts``: their params, by default the task's ``setup.perturbed``)."""
+    starts = program.setup.perturbed if starts is None else starts
     out = jax.device_get(_frozen(
         *_perturbed_inputs(eval_key(program.cfg["seed"], PERTURBED_KEY), genome,
                            episodes),
-        program.frozen, program.setup.perturbed, program.hp, stats))
+        program.frozen, starts, program.hp, stats))
     return {"episodes": episodes, "success_rate": float(np.mean(out.success)),
             "mean_return": float(np.mean(out.ret)),
             "mean_steps": float(np.mean(out.length)),
-            "start_noise": list(getattr(program.setup.perturbed, "start_noise", ()))}
+            "start_noise": list(getattr(starts, "start_noise", ()))}
 
 
 def finish_neatq(program: Any, state: dict[str, Any], steps: int,

@@ -572,11 +572,14 @@ class NeatQExperiment:
         setup, neat = self.setup(cfg)
         return NeatQProgram(cfg, run, setup, neat, progress)
 
-    def evaluate(self, run: RunDir, cfg: C.Config, perturb: int) -> dict[str, Any]:
-        """``neatq evaluate``: judge the run's saved network frozen (writes nothing)."""
+    def evaluate(self, run: RunDir, cfg: C.Config, perturb: int, scale: float = 1.0
+                 ) -> dict[str, Any]:
+        """``neatq evaluate``: judge the run's saved network frozen (writes
+        nothing); its perturbed starts at ``scale`` × the task's perturbation."""
         data = artefacts.read_network(run)
         program = self.program(cfg, run)
         genome = artefacts.genome_of(data, program.neat, run)
         stats = artefacts.stats_of(data, program.spec.n_obs)
-        out = artefacts.judge_network(genome, program, stats, None, perturb)
+        out = artefacts.judge_network(genome, program, stats, None, perturb,
+                                      scaled_starts(program.setup.perturbed, scale))
         return {"task": cfg["task"], "network": data.get("kind", "solution"), **out}

@@ -315,9 +315,10 @@ class QTableProgram:
         }
 
 
-def evaluate(run: RunDir, cfg: C.Config, perturb: int) -> dict[str, Any]:
+def evaluate(run: RunDir, cfg: C.Config, perturb: int, scale: float = 1.0
+             ) -> dict[str, Any]:
     """Re-run the greedy rollouts from a finished run's saved tables."""
-    del perturb  # the tabular learner is judged from rest only
+    del perturb, scale  # the tabular learner is judged from rest only
     env, qp = env_params(cfg), q_params(cfg)
     r = cfg["qlearning"]["num_learners"]
     tables = _load_npy(run, "qtable.npy", (r, Q.ANGLE_BINS, Q.VELOCITY_BINS,

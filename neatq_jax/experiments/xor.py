@@ -207,11 +207,12 @@ def program(cfg: C.Config, run: RunDir, progress: Progress | None = None
     return XorProgram(cfg, run, progress)
 
 
-def evaluate(run: RunDir, cfg: C.Config, perturb: int) -> dict[str, Any]:
+def evaluate(run: RunDir, cfg: C.Config, perturb: int, scale: float = 1.0
+             ) -> dict[str, Any]:
     """Re-evaluate a finished run's saved genome on the four patterns."""
     from neatq_jax.experiments.artefacts import genome_of, read_network
 
-    del perturb
+    del perturb, scale
     p = params(cfg)
     pop = G.stack([genome_of(read_network(run), p, run)])
     fitness, solved = jax.device_get(_fitness(pop, p))

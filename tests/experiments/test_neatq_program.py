@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _shared_runs import RUNS
+from _shared_runs import RUNS, shared_run
 from _tasks import biased_population
 
 from neatq_jax import cli, experiments
@@ -265,11 +265,28 @@ def test_greedy_solution_replays_to_success_with_evaluate(tmp_path, capsys):
     assert result["network"] == "solution" and result["greedy"]["success"]
     assert result["perturbed"] == {**result["perturbed"], "episodes": 20,
                                    "success_rate": 1.0}
+    # Coin's params carry no start_noise: nothing to scale.
+    assert cli.main(["evaluate", str(out), "--perturb-scale", "0.5"]) == 2
+    assert "no start_noise to scale" in capsys.readouterr().err
     # solution.json is the frozen controller: its greedy action is 1.
     neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=40, n_max=12, c_max=40)
     genome = G.genome_from_json(artefacts.read_network(RunDir(out)), neat)
     q = G.forward(genome, jnp.asarray([0.5, 0.0], jnp.float32), neat)
     assert int(jnp.argmax(q)) == 1
+
+
+def test_evaluate_scales_the_perturbed_starts(tmp_path_factory, capsys):
+    run = shared_run(tmp_path_factory, "pendulum")
+    perturbed = {}
+    for scale in ("1", "0.001"):
+        capsys.readouterr()
+        assert cli.main(["evaluate", str(run), "--perturb", "4",
+                         "--perturb-scale", scale]) == 0
+        perturbed[scale] = json.loads(capsys.readouterr().out)["perturbed"]
+    assert perturbed["1"]["start_noise"] == [0.1, 0.1]
+    chex.assert_trees_all_close(perturbed["0.001"]["start_noise"], [1e-4, 1e-4])
+    # The episodes themselves start elsewhere, not only the label.
+    assert perturbed["1"]["mean_return"] != perturbed["0.001"]["mean_return"]
 
 
 def test_the_example_user_task_trains_resumes_and_evaluates(tmp_path, capsys,
