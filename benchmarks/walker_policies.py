@@ -69,11 +69,10 @@ def load(run_dir: str):
     return program, genome, artefacts.stats_of(data, program.spec.n_obs)
 
 
-def make_judge(program, genome, stats, perturbed=None):
+def make_judge(program, genome, stats):
     """``judge(ws [B, N, N], keys [K]) -> (perturbed success [B, K], steps walked
     [B, K], standard-start steps [B], its success [B])``, every episode frozen and
-    greedy; ``perturbed``: the perturbed starts' params (default: evaluate's)."""
-    perturbed = program.setup.perturbed if perturbed is None else perturbed
+    greedy."""
     kind, iters = genome.node_kind, G.max_iterations(genome)
     fz, hp = program.frozen, program.hp
 
@@ -87,7 +86,7 @@ def make_judge(program, genome, stats, perturbed=None):
     def judge(ws, keys):
         b, k = ws.shape[0], keys.shape[0]
         rep = jnp.repeat(ws, k, axis=0)
-        out = outcomes(rep, jnp.tile(keys, b), perturbed)
+        out = outcomes(rep, jnp.tile(keys, b), program.setup.perturbed)
         std = outcomes(ws, jnp.tile(keys[:1], b), program.setup.standard)
         return (out.success.reshape(b, k), out.length.reshape(b, k), std.length,
                 std.success)
@@ -143,17 +142,14 @@ def batch_outcomes(judge, w, program, batches: list[int]) -> None:
 def scale_outcomes(program, genome, stats, scales: list[float], starts: int
                    ) -> None:
     """Print the saved network's success rate from ``starts`` perturbed starts at
-    each of ``scales`` × evaluate's perturbation (the same draws, scaled; scale 1
-    with 100 starts is ``neatq evaluate --perturb 100``'s starts)."""
-    w = G.dense_weights(genome)
-    keys = jax.random.split(artefacts.eval_key(program.cfg["seed"],
-                                               artefacts.PERTURBED_KEY), starts)
+    each of ``scales`` × evaluate's perturbation: ``neatq evaluate --perturb
+    STARTS --perturb-scale S`` for each S (the same draws, scaled)."""
     for scale in scales:
         params = neatq_program.scaled_starts(program.setup.perturbed, scale)
-        won = make_judge(program, genome, stats, params)(w[None], keys)[0]
-        angle, rate = params.start_noise
-        print(f"  scale {scale:g} (±{angle:.2g} rad, ±{rate:.2g} rad/s): walked 30 s "
-              f"from {float(won.mean()):.0%} of {starts} starts", flush=True)
+        rate = artefacts.perturbed(genome, program, stats, starts, params)
+        angle, speed = params.start_noise
+        print(f"  scale {scale:g} (±{angle:.2g} rad, ±{speed:.2g} rad/s): walked 30 s "
+              f"from {rate['success_rate']:.0%} of {starts} starts", flush=True)
 
 
 def save_network(run: RunDir, program, genome, stats, w: jax.Array, source: str,
