@@ -28,15 +28,18 @@ from neatq_jax.genome import network as net
 from neatq_jax.rundir import RunDir
 
 
-def sweeps(pop: G.Population, inputs: jax.Array, threshold: float) -> np.ndarray:
-    """Relaxation sweeps ``[P, K]`` of every network on every input ``[K, n_in]``."""
+def sweeps(pop: G.Population, inputs: jax.Array, threshold: float
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Relaxation sweeps ``[P, K]`` of every network on every input ``[K, n_in]``,
+    and the networks' caps ``[P]``."""
 
     def one(w, kind, cap):
         return jax.vmap(lambda x: net.relax(w, kind, x, cap, threshold)[1])(inputs)
 
     caps = jax.vmap(G.max_iterations)(pop)
     dense = jax.vmap(G.dense_weights)(pop)
-    return np.asarray(jax.jit(jax.vmap(one))(dense, pop.node_kind, caps))
+    return np.asarray(jax.jit(jax.vmap(one))(dense, pop.node_kind, caps)), np.asarray(
+        caps)
 
 
 def main() -> None:
@@ -57,8 +60,7 @@ def main() -> None:
     pop = restored.state["neat"].population
     inputs = jax.random.uniform(jax.random.key(0), (args.inputs, program.neat.n_inputs),
                                 minval=-1.0, maxval=1.0)
-    it = sweeps(pop, inputs, program.neat.no_change_threshold)
-    caps = np.asarray(jax.vmap(G.max_iterations)(pop))
+    it, caps = sweeps(pop, inputs, program.neat.no_change_threshold)
     at_cap = it >= caps[:, None]
     print(f"{path}: checkpoint {restored.step}, {len(caps)} networks, "
           f"{args.inputs} inputs; cap {caps.min()}–{caps.max()} sweeps")
