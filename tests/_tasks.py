@@ -7,6 +7,8 @@
 - :class:`Poisoned`: a few steps per episode; step ``at`` puts NaN into the
   observation or the reward of every ``every``-th episode (by its reset draw).
 - :class:`Coin`: one step; success only if action 1 is taken.
+- :class:`Countdown`: ``1 + floor(8 · value)`` steps (value drawn at reset), so
+  episode lengths vary; success once action 1 is taken from step 3 on.
 """
 
 import dataclasses
@@ -83,6 +85,14 @@ class Coin(Toy):
         won = action == 1
         return (self.observe(new), new, won.astype(jnp.float32), jnp.bool_(True),
                 {"success": won})
+
+
+class Countdown(Toy):
+    def step_env(self, key, state, action, params):
+        new = State(state.time + 1, state.value)
+        won = (action == 1) & (new.time >= 3)
+        ends = new.time >= 1 + jnp.floor(8.0 * state.value).astype(jnp.int32)
+        return self.observe(new), new, state.value, ends, {"success": won}
 
 
 def biased_population(neat: G.NeatParams, weights: list[float]) -> G.Population:

@@ -3,7 +3,8 @@
 - :func:`policy_rollout`: one network's episode, step by step, for a trajectory
   file or an exploring replay;
 - :func:`frozen_outcomes`: many greedy episodes at once (networks × starts), only
-  their outcomes, in one loop that stops when the last episode ends. The greedy
+  their outcomes, played by a fixed number of lanes that each start the next
+  episode when theirs ends. The greedy
   success test (``success = "greedy"``), ``neatq evaluate --perturb`` and the
   summaries use it.
 
@@ -34,6 +35,11 @@ class Frozen(NamedTuple):
     spec: base.EpisodeSpec
     neat: NeatParams
     scaling: observe.ObsScaling = observe.NO_SCALING
+    # Concurrent episodes of frozen_outcomes. Fewer lanes idle less behind the
+    # longest episode, more share each step's fixed cost; 32 was within 1.25× of
+    # the best of 8-1000 lanes on a generation's 500 networks and on
+    # `evaluate --perturb 1000` (benchmarks/frozen_lanes.py).
+    lanes: int = 32
 
 
 class Outcome(NamedTuple):
@@ -105,6 +111,18 @@ def policy_rollout(
     return rows, rewards, live, won
 
 
+class _FrozenLanes(NamedTuple):
+    """The frozen loop's carry: per lane ``[L, ...]``, outcomes per episode."""
+
+    episode: jax.Array  # int32 the lane's episode, B when idle
+    t: jax.Array  # int32 steps it has taken
+    obs: jax.Array  # [L, n_obs]
+    env: Any
+    ret: jax.Array  # float32 its return so far
+    started: jax.Array  # int32 episodes handed out
+    out: Outcome  # [B] outcomes, written when an episode ends
+
+
 def frozen_outcomes(
     ws: jax.Array, kinds: jax.Array, iters: jax.Array, keys: jax.Array,
     fz: Frozen, params: Any, hp: Hyper, stats: observe.ObsStats | None = None,
@@ -112,40 +130,67 @@ def frozen_outcomes(
     """Greedy episodes of frozen networks ``ws [B, N, N]`` (node kinds ``[B, N]``,
     relaxation caps ``[B]``), each from a reset drawn from ``keys [B]``.
 
-    One loop steps every episode until the last one ends (or meets the success
-    test); finished episodes idle. Returns their :class:`Outcome`.
+    ``min(B, fz.lanes)`` lanes play them: a lane whose episode ends (or meets the
+    success test) starts the next one, so the step count is about the episodes'
+    total steps over the lanes, not B times the longest, and the loop stops when
+    the last ends. Each episode takes the steps it would take alone
+    (tests/neatq/test_rollout.py); as the forward pass is batched by lane, a
+    return can differ from a one-lane-per-episode batch in its last float bit.
+    Returns their :class:`Outcome` ``[B]``.
     """
     stats = observe.initial_stats(fz.spec.n_obs) if stats is None else stats
+    b, n_lanes = ws.shape[0], min(ws.shape[0], fz.lanes)
+    # Every start is drawn up front: a refill then gathers it, where a reset of
+    # all lanes inside the loop would cost a reset per lane per refill.
     obs0, env0 = jax.vmap(lambda k: base.reset(fz.task, k, params))(keys)
-    b = ws.shape[0]
 
-    def cond(c):
-        return (c[0] < fz.spec.max_steps) & ~jnp.all(c[3])
+    def load(lanes: _FrozenLanes, new: jax.Array) -> _FrozenLanes:
+        """Lanes ``new [L]`` start episode ``started + rank`` (idle past B)."""
+        ep = lanes.started + jnp.cumsum(new) - 1
+        ep = jnp.where(new, jnp.minimum(ep, b), lanes.episode)
+        src = jnp.minimum(ep, b - 1)
 
-    def body(c):
-        t, obs, env, done, out = c
+        def pick(starts, old):
+            fresh = starts[src]
+            return jnp.where(new.reshape(new.shape + (1,) * (old.ndim - 1)), fresh,
+                             old)
+
+        return lanes._replace(
+            episode=ep, t=jnp.where(new, 0, lanes.t), obs=pick(obs0, lanes.obs),
+            env=jax.tree.map(pick, env0, lanes.env), ret=jnp.where(new, 0.0, lanes.ret),
+            started=jnp.minimum(lanes.started + new.sum(), b))
+
+    def step(lanes: _FrozenLanes) -> _FrozenLanes:
+        """One greedy step on every lane; ended episodes' outcomes written."""
+        # The networks are gathered each step: a lax.cond that carried them
+        # would copy all lanes' weights on every step.
+        ep = jnp.minimum(lanes.episode, b - 1)
         q = jax.vmap(lambda w, kd, it, o: _q(fz, w, kd, it, o, stats))(
-            ws, kinds, iters, obs)
+            ws[ep], kinds[ep], iters[ep], lanes.obs)
         action = jnp.argmax(q, -1).astype(jnp.int32)
-        step_keys = jax.vmap(lambda k: jax.random.fold_in(k, t + 1))(keys)
-        obs2, env2, reward, term, trunc, info = jax.vmap(
+        step_keys = jax.vmap(jax.random.fold_in)(keys[ep], lanes.t + 1)
+        obs, env, reward, term, trunc, info = jax.vmap(
             lambda k, s, a: base.transition(fz.task, k, s, a, params))(
-            step_keys, env, action)
-        live = ~done
-        ret = out.ret + jnp.where(live, reward, 0.0)
-        finite = jnp.isfinite(reward) & jnp.all(jnp.isfinite(obs2), -1)
-        ended = term | trunc | ~finite
-        won = live & finite & _succeeded(fz, info, ended, ret, hp)
-
-        def keep(a, b):
-            return jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), b, a)
-
-        out = Outcome(out.success | won, ret,
-                      out.length + live.astype(jnp.int32))
-        return (t + 1, keep(obs2, obs), jax.tree.map(keep, env2, env),
-                done | ended | won, out)
+            step_keys, lanes.env, action)
+        ret = lanes.ret + reward
+        finite = jnp.isfinite(reward) & jnp.all(jnp.isfinite(obs), -1)
+        ended = term | trunc | ~finite | (lanes.t + 1 >= fz.spec.max_steps)
+        won = finite & _succeeded(fz, info, term | trunc | ~finite, ret, hp)
+        done = (ended | won) & (lanes.episode < b)
+        at = jnp.where(done, lanes.episode, b)  # b: dropped
+        out = Outcome(lanes.out.success.at[at].set(won, mode="drop"),
+                      lanes.out.ret.at[at].set(ret, mode="drop"),
+                      lanes.out.length.at[at].set(lanes.t + 1, mode="drop"))
+        lanes = lanes._replace(t=lanes.t + 1, obs=obs, env=env, ret=ret, out=out,
+                               episode=jnp.where(done, b, lanes.episode))
+        return load(lanes, done)
 
     zero = Outcome(jnp.zeros((b,), jnp.bool_), jnp.zeros((b,), jnp.float32),
                    jnp.zeros((b,), jnp.int32))
-    start = (jnp.int32(0), obs0, env0, jnp.zeros((b,), jnp.bool_), zero)
-    return jax.lax.while_loop(cond, body, start)[-1]
+    lanes = _FrozenLanes(
+        episode=jnp.arange(n_lanes, dtype=jnp.int32),
+        t=jnp.zeros((n_lanes,), jnp.int32), obs=obs0[:n_lanes],
+        env=jax.tree.map(lambda x: x[:n_lanes], env0),
+        ret=jnp.zeros((n_lanes,), jnp.float32), started=jnp.int32(n_lanes),
+        out=zero)
+    return jax.lax.while_loop(lambda x: (x.episode < b).any(), step, lanes).out

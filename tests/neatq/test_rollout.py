@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _tasks import Countdown, Params, biased_population
 
 from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
@@ -62,3 +63,31 @@ def test_frozen_outcomes_equal_greedy_rollouts(plus_tmax):
         assert int(out.length[i]) == int(live.sum())
         np.testing.assert_allclose(float(out.ret[i]), float(rewards.sum()), rtol=1e-5)
         assert bool(out.success[i]) == bool(won)
+
+
+def test_frozen_lanes_refill_and_keep_every_episode_outcome():
+    # Countdown episodes last 1 + floor(8u) steps; networks alternate between
+    # always-action-1 (success at step 3 if the episode lasts that long) and
+    # always-action-0 (never). Two lanes play nine episodes, so lanes refill at
+    # different steps; the outcomes are those of one lane per episode.
+    task = Countdown(Params(max_steps_in_episode=6))
+    neat = G.NeatParams(n_inputs=2, n_outputs=3, pop_size=1, n_max=8, c_max=9)
+    nets = [biased_population(neat, [0.0, 1.0, 0.0]),
+            biased_population(neat, [1.0, 0.0, 0.0])]
+    pop = G.stack([G.take(nets[i % 2], 0) for i in range(9)])
+    ws, iters = jax.vmap(G.dense_weights)(pop), jax.vmap(G.max_iterations)(pop)
+    keys = jax.random.split(jax.random.key(2), 9)
+    spec = base.episode_spec(task, task.params)
+    run = jax.jit(NQ.frozen_outcomes, static_argnums=4)
+    outs = [run(ws, pop.node_kind, iters, keys, NQ.Frozen(task, spec, neat, lanes=n),
+                task.params, NQ.hyper()) for n in (2, 9)]
+    chex.assert_trees_all_equal(outs[0], outs[1])
+    u = np.asarray(jax.vmap(lambda k: base.reset(task, k, task.params)[1].value)(keys))
+    natural = np.minimum(1 + np.floor(8 * u).astype(int), 6)
+    takes_1 = np.arange(9) % 2 == 0
+    success = takes_1 & (natural >= 3)
+    length = np.where(success, 3, natural)
+    assert len(set(length)) >= 3, length  # lengths vary, so the refill is tested
+    np.testing.assert_array_equal(np.asarray(outs[0].success), success)
+    np.testing.assert_array_equal(np.asarray(outs[0].length), length)
+    np.testing.assert_allclose(np.asarray(outs[0].ret), u * length, rtol=1e-6)
