@@ -218,6 +218,8 @@ BAD_SETS = [
      "neatq.trace_decay: must be in [0.0, 1.0]"),
     ("perturbed scale", WALKER, "neatq.greedy_perturbed_scale=0",
      "neatq.greedy_perturbed_scale: must be > 0.0"),
+    ("confirm without perturbed", WALKER, "neatq.greedy_confirm=100",
+     "neatq.greedy_confirm: it confirms the perturbed test"),
 ]
 
 

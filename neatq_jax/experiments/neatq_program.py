@@ -174,6 +174,7 @@ class NeatQProgram(training.SolvingGenerations):
         self.greedy_starts = cfg["neatq"]["greedy_episodes"]
         self.robust_episodes = cfg["neatq"]["greedy_perturbed"]
         self.robust_rate = cfg["neatq"]["greedy_perturbed_rate"]
+        self.confirm_episodes = cfg["neatq"]["greedy_confirm"]
         self.robust_starts = scaled_starts(setup.perturbed,
                                            cfg["neatq"]["greedy_perturbed_scale"])
         self.score = cfg["neatq"]["score"]
@@ -287,33 +288,37 @@ class NeatQProgram(training.SolvingGenerations):
         """Every individual's learned network, frozen, from ``greedy_starts``
         standard starts; those that pass all, also from ``greedy_perturbed``
         perturbed starts, ``greedy_perturbed_scale`` × the task's perturbation in
-        size (a success rate of ``greedy_perturbed_rate`` needed)."""
+        size (a success rate of ``greedy_perturbed_rate`` needed), and those that
+        pass that, from ``greedy_confirm`` fresh ones at the same rate."""
         t0 = time.perf_counter()
         key = jax.random.fold_in(self._gen_key(gen), 0x6EED)
         out = self._frozen_test(pop.node_kind, _iters(pop), res.weights,
                                 candidate_keys(key, self.greedy_starts),
                                 self.setup.standard, stats)
-        passed = out["success"].all(-1)
+        passed = np.array(out["success"].all(-1))
         test = {"passed": passed, "keys": candidate_keys(key, self.greedy_starts),
                 "returns": out["returns"], "env_steps": out["env_steps"],
                 "episodes": out["episodes"]}
-        if self.robust_episodes and passed.any():
+        stages = (("robust_rate", self.robust_episodes),
+                  ("confirm_rate", self.confirm_episodes))
+        for stage, (field, episodes) in enumerate(stages, start=1):
+            if not episodes or not passed.any():
+                break
             idx = np.flatnonzero(passed)
-            rate, robust = self._robust_rates(pop, res, idx,
-                                              jax.random.fold_in(key, 1), stats)
-            test["passed"] = passed.copy()
-            test["passed"][idx] = rate >= self.robust_rate
-            test["robust_rate"] = float(rate.max())
+            rate, robust = self._robust_rates(pop, res, idx, episodes,
+                                              jax.random.fold_in(key, stage), stats)
+            passed[idx] = rate >= self.robust_rate
+            test[field] = float(rate.max())
             test["env_steps"] += robust["env_steps"]
             test["episodes"] += robust["episodes"]
         test["seconds"] = time.perf_counter() - t0
         return test
 
     def _robust_rates(self, pop: G.Population, res: NQ.GenerationResult,
-                      idx: np.ndarray, key: jax.Array, stats: Any
+                      idx: np.ndarray, episodes: int, key: jax.Array, stats: Any
                       ) -> tuple[np.ndarray, dict[str, Any]]:
         """Success rates ``[len(idx)]`` of the learned networks ``idx`` from
-        ``greedy_perturbed`` perturbed starts, and the test's outcomes.
+        ``episodes`` perturbed starts (the robust test's), and the test's outcomes.
 
         The candidates are padded to a power-of-two count (repeating them),
         so the test compiles once per size class, not once per number of
@@ -321,8 +326,7 @@ class NeatQProgram(training.SolvingGenerations):
         """
         padded = np.resize(idx, 1 << (len(idx) - 1).bit_length())
         out = self._frozen_test(pop.node_kind[padded], _iters(pop)[padded],
-                                res.weights[padded],
-                                candidate_keys(key, self.robust_episodes),
+                                res.weights[padded], candidate_keys(key, episodes),
                                 self.robust_starts, stats)
         won = out["success"][: len(idx)]
         steps = out["steps"][: len(idx)]
@@ -421,8 +425,9 @@ class NeatQProgram(training.SolvingGenerations):
                           greedy_episodes=test["episodes"],
                           greedy_env_steps=test["env_steps"],
                           greedy_test_s=test["seconds"])
-            if "robust_rate" in test:
-                record["greedy_robust_rate"] = test["robust_rate"]
+            for field in ("robust_rate", "confirm_rate"):
+                if field in test:
+                    record[f"greedy_{field}"] = test[field]
         if self.engine.success == "greedy":
             record["solved"] = bool(test["passed"].any())
         return record

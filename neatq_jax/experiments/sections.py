@@ -137,6 +137,9 @@ def neatq_section(episodes_per_individual: int, lanes: int, *,
         "greedy_perturbed_scale": C.positive(
             1.0, "greedy test: the perturbed starts' size, as a fraction of the "
             "task's robustness perturbation (neatq evaluate --perturb's)"),
+        "greedy_confirm": C.integer(
+            0, "greedy test: networks that pass the perturbed starts are played "
+            "from this many fresh ones and need the same rate (0: none)", lo=0),
         "score": C.choice(
             score, ("learning", "greedy", "robust"), "what NEAT's fitness measures: "
             "the learning episodes' mean return (NEAT+Q); or the learned network's "
@@ -180,13 +183,16 @@ def observation_section(mode: str) -> dict[str, C.Field]:
 def validate_engine(cfg: C.Config, pop_size: int, has_success: bool) -> None:
     """Cross-field checks of ``[neatq]``: groups split the population and lanes;
     a task without its own success test needs ``target_return``; a trace needs
-    the seed rule."""
+    the seed rule; a confirmation needs perturbed starts to confirm."""
     from neatq_jax.experiments.neatq_program import engine_config
 
     q = cfg["neatq"]
     if q["trace_decay"] and q["td_update"] != "seed":
         raise C.ConfigError("neatq.trace_decay: an eligibility trace needs "
                             f"td_update = \"seed\", not {q['td_update']!r}")
+    if q["greedy_confirm"] and not q["greedy_perturbed"]:
+        raise C.ConfigError("neatq.greedy_confirm: it confirms the perturbed test; "
+                            "set neatq.greedy_perturbed > 0 as well")
     try:
         engine_config(cfg).check_groups(pop_size)
     except ValueError as err:

@@ -222,9 +222,9 @@ def test_the_robust_test_plays_scaled_starts_and_compiles_once_per_size(tmp_path
     played = []
     test = prog._frozen_test
     prog._frozen_test = lambda *args: played.append(args[4]) or test(*args)
-    three = prog._robust_rates(pop, res, np.array([0, 1, 2]), key, stats)
+    three = prog._robust_rates(pop, res, np.array([0, 1, 2]), 3, key, stats)
     with COUNTER as compiles:
-        four = prog._robust_rates(pop, res, np.array([0, 1, 2, 5]), key, stats)
+        four = prog._robust_rates(pop, res, np.array([0, 1, 2, 5]), 3, key, stats)
     assert compiles.count == 0
     assert played == [prog.robust_starts] * 2
     chex.assert_trees_all_equal(four[0][:3], three[0])
@@ -240,6 +240,44 @@ def test_the_robust_test_plays_scaled_starts_and_compiles_once_per_size(tmp_path
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no start_noise to scale" in err, err
     assert not out.exists()
+
+
+def test_the_confirmation_replays_only_the_networks_that_pass_and_must_pass_too(
+        tmp_path):
+    # Standard starts: networks 0-3 pass. The perturbed test (3 starts, rate 0.6)
+    # keeps 0, 1, 3; the confirmation (5 fresh starts, the same rate) keeps 1, 3.
+    prog = _program(tmp_path, "confirm", ["neatq.success=greedy",
+                                          "neatq.greedy_perturbed=3",
+                                          "neatq.greedy_perturbed_rate=0.6",
+                                          "neatq.greedy_confirm=5"])
+    pop = G.init(prog.k_init, prog.neat).population
+    n = prog.neat.pop_size
+    rates = {3: {0: 1.0, 1: 2 / 3, 2: 1 / 3, 3: 1.0}, 5: {0: 0.4, 1: 0.8, 3: 0.6}}
+    calls = []
+
+    def standard(*args):
+        success = np.zeros((n, 1), bool)
+        success[:4] = True
+        return {"success": success, "returns": np.zeros((n, 1)), "env_steps": n,
+                "episodes": n}
+
+    def robust(_pop, _res, idx, episodes, key, _stats):
+        calls.append((idx.tolist(), episodes, jax.random.key_data(key).tolist()))
+        return (np.array([rates[episodes][i] for i in idx]),
+                {"env_steps": 7 * episodes * len(idx), "episodes": episodes * len(idx)})
+
+    prog._frozen_test, prog._robust_rates = standard, robust
+    test = prog._greedy_test(pop, SimpleNamespace(weights=None), 1, None)
+    assert [c[:2] for c in calls] == [([0, 1, 2, 3], 3), ([0, 1, 3], 5)]
+    assert calls[0][2] != calls[1][2]  # the confirmation's starts are fresh
+    chex.assert_trees_all_equal(np.flatnonzero(test["passed"]), np.array([1, 3]))
+    assert (test["robust_rate"], test["confirm_rate"]) == (1.0, 0.8)
+    assert test["episodes"] == n + 4 * 3 + 3 * 5
+    # Without a confirmation the perturbed test decides, as before.
+    prog.confirm_episodes, calls[:] = 0, []
+    test = prog._greedy_test(pop, SimpleNamespace(weights=None), 1, None)
+    assert len(calls) == 1 and "confirm_rate" not in test
+    chex.assert_trees_all_equal(np.flatnonzero(test["passed"]), np.array([0, 1, 3]))
 
 
 # The NEAT sizes of the smoke pendulum config: NEAT's programs are shared.
