@@ -1,7 +1,7 @@
 """How many lanes should the frozen greedy episodes run on? (``Frozen.lanes``)
 
     neatq train walker_neatq --out runs/w0
-    python benchmarks/frozen_lanes.py runs/w0 --lanes 8 16 64 256 1000
+    python benchmarks/frozen_lanes.py runs/w0 --lanes 8 16 32 64 128 256 1000
 
 ``frozen_outcomes`` plays B episodes on L lanes; a lane whose episode ends starts
 the next. Few lanes idle less behind one long episode, many amortise each step's
@@ -75,7 +75,8 @@ def time_lanes(program, stats, inputs, lanes: int, repeats: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir", help="a walker_neatq run directory with solution.json")
-    ap.add_argument("--lanes", type=int, nargs="+", default=[8, 16, 64, 256, 1000])
+    ap.add_argument("--lanes", type=int, nargs="+",
+                    default=[8, 16, 32, 64, 128, 256, 1000])
     ap.add_argument("--networks", type=int, default=500)
     ap.add_argument("--sigma", type=float, default=0.3)
     ap.add_argument("--perturb", type=int, default=1000)
@@ -85,7 +86,7 @@ def main() -> None:
     print(json.dumps(machine_info()))
     for name, inputs in workloads(program, genome, args.networks, args.sigma,
                                   args.perturb).items():
-        widest, ref = time_lanes(program, stats, inputs, inputs[0].shape[0], 1)
+        _, ref = time_lanes(program, stats, inputs, inputs[0].shape[0], 1)
         for lanes in args.lanes:
             secs, out = time_lanes(program, stats, inputs, lanes, args.repeats)
             same = (np.array_equal(out.success, ref.success)

@@ -131,9 +131,9 @@ def frozen_outcomes(
     relaxation caps ``[B]``), each from a reset drawn from ``keys [B]``.
 
     ``min(B, fz.lanes)`` lanes play them: a lane whose episode ends (or meets the
-    success test) starts the next one, so the step count is about the episodes'
-    total steps over the lanes, not B times the longest, and the loop stops when
-    the last ends. Each episode takes the steps it would take alone
+    success test) starts the next one, so the lane-steps are about the episodes'
+    own steps, not B times the longest episode's, and the loop stops when the last
+    ends. Each episode takes the steps it would take alone
     (tests/neatq/test_rollout.py); as the forward pass is batched by lane, a
     return can differ from a one-lane-per-episode batch in its last float bit.
     Returns their :class:`Outcome` ``[B]``.
