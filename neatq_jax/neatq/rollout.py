@@ -140,8 +140,8 @@ def frozen_outcomes(
     """
     stats = observe.initial_stats(fz.spec.n_obs) if stats is None else stats
     b, n_lanes = ws.shape[0], min(ws.shape[0], fz.lanes)
-    # Every start is drawn up front: a refill then gathers it, where a reset of
-    # all lanes inside the loop would cost a reset per lane per refill.
+    # Every start is drawn up front and a refill gathers it: the refill runs at
+    # every step, and a reset there would cost L resets a step.
     obs0, env0 = jax.vmap(lambda k: base.reset(fz.task, k, params))(keys)
 
     def load(lanes: _FrozenLanes, new: jax.Array) -> _FrozenLanes:
@@ -162,8 +162,8 @@ def frozen_outcomes(
 
     def step(lanes: _FrozenLanes) -> _FrozenLanes:
         """One greedy step on every lane; ended episodes' outcomes written."""
-        # The networks are gathered each step: a lax.cond that carried them
-        # would copy all lanes' weights on every step.
+        # The networks are gathered by episode each step, not carried per lane:
+        # a carried copy would be rewritten (L × N × N) at every step's refill.
         ep = jnp.minimum(lanes.episode, b - 1)
         q = jax.vmap(lambda w, kd, it, o: _q(fz, w, kd, it, o, stats))(
             ws[ep], kinds[ep], iters[ep], lanes.obs)
