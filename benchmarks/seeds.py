@@ -26,6 +26,7 @@ import neatq_jax._host_devices  # noqa: F401
 # isort: split
 from neatq_jax import config as C
 from neatq_jax import experiments
+from neatq_jax.checkpoint import Interrupted
 from neatq_jax.rundir import RunDir
 from neatq_jax.training import train_config
 
@@ -82,7 +83,11 @@ def main() -> None:
             cfg, exp = loaded[name, seed]
             run = RunDir.create(out / name / f"seed{seed}", force=True)
             run.write_config(cfg)
-            summary = train_config(cfg, exp, run)
+            try:
+                summary = train_config(cfg, exp, run)
+            except Interrupted as err:  # a KeyboardInterrupt: one line, no traceback
+                print(f"seeds.py: {err}", file=sys.stderr)
+                sys.exit(err.exit_code)
             row = [lookup(summary, c) for c in columns]
             rows.append(row)
             results.append({"variant": name, "seed": seed, "overrides": extra,

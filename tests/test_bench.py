@@ -321,3 +321,18 @@ def test_basin_bins_give_the_union_the_best_network_and_the_mean():
     chex.assert_trees_all_close(
         [(r["lo"], r["hi"], r["union"], r["best"], r["mean"]) for r in flipped],
         [(-1.0, -1 / 7, 0.5, 0.25, 1 / 6), (1 / 7, 1.0, 0.75, 0.5, 0.25)])
+
+
+def test_robust_census_counts_every_network_and_reads_the_best_rated_one():
+    """benchmarks/robust_census.py: the per-generation record counts networks at
+    each rate threshold and says whether the best-rated one also walks from the
+    standard start."""
+    census = _bench_module("robust_census")
+    rate = np.array([0.1, 0.65, 0.3, 0.5, 0.0])
+    walks = np.array([True, False, False, True, True])
+    passed = np.array([False, False, False, True, False])
+    rec = census.summarise(7, rate, walks, passed)
+    assert rec == {"generation": 7, "at_least_0.3": 3, "at_least_0.5": 2,
+                   "at_least_0.6": 1, "best_rate": 0.65, "standard_walkers": 3,
+                   "best_rated_walks": False, "passed_test": 1}
+    assert census.summarise(8, rate, ~walks, passed)["best_rated_walks"] is True

@@ -1,0 +1,109 @@
+"""When do robust frozen walkers appear in a run? A census per generation (issue #13)
+
+    python benchmarks/robust_census.py configs/walker_neatq_robust.toml --seed 4 \\
+        --generations 60 --starts 20 [--set section.key=value ...] [--out DIR]
+
+Not a timing. Trains the config as ``neatq train CONFIG --seed N`` does (the same
+generations, decisions and solution), and after each generation's greedy test
+plays *every* individual's learned network, frozen and greedy, from ``--starts``
+perturbed starts at the greedy test's scale (a draw of its own, so the run's
+decisions are untouched). The greedy test plays only the networks that walk from
+the standard start; this shows how robust the rest of the population is. Prints
+one line per generation: how many networks walk from at least 30, 50 and 60 % of
+the starts, the best rate, how many walk 30 s from the standard start, and
+whether the best-rated network is one of them. Writes the lines as JSON to
+``--out``/census.jsonl beside the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+# Before JAX starts: one XLA host device per core, so selection groups run in parallel.
+import neatq_jax._host_devices  # noqa: F401
+
+# isort: split
+import jax
+import numpy as np
+
+from neatq_jax import config as C
+from neatq_jax import experiments
+from neatq_jax.experiments import neatq_program as NP
+from neatq_jax.rundir import RunDir
+from neatq_jax.training import train_config
+
+THRESHOLDS = (0.3, 0.5, 0.6)
+CENSUS_KEY = 0xCE25  # folded into the generation key: not a key the run draws
+
+
+def census(program: NP.NeatQProgram, pop: Any, res: Any, gen: int, stats: Any,
+           test: dict[str, Any], starts: int) -> dict[str, Any]:
+    """Every network's rate from ``starts`` perturbed starts and its standard-start
+    walk, as :func:`summarise`'s record."""
+    key = jax.random.fold_in(program._gen_key(gen), CENSUS_KEY)
+    everyone = np.arange(pop.node_kind.shape[0])
+    rate, _ = program._robust_rates(pop, res, everyone, starts, key, stats)
+    walks = program._frozen_test(pop.node_kind, NP._iters(pop), res.weights,
+                                 test["keys"], program.setup.standard, stats)
+    return summarise(gen, rate, walks["success"].all(-1), test["passed"])
+
+
+def summarise(gen: int, rate: np.ndarray, walks: np.ndarray, passed: np.ndarray
+              ) -> dict[str, Any]:
+    """One generation's record from each network's perturbed-start rate ``[P]``,
+    its standard-start walk ``[P]`` (bool) and the greedy test's pass ``[P]``."""
+    rate, walks = np.asarray(rate), np.asarray(walks, bool)
+    best = int(np.argmax(rate))
+    return {"generation": gen, **{f"at_least_{t:g}": int((rate >= t).sum())
+                                  for t in THRESHOLDS},
+            "best_rate": float(rate[best]), "standard_walkers": int(walks.sum()),
+            "best_rated_walks": bool(walks[best]),
+            "passed_test": int(np.asarray(passed).sum())}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("config", help="a NEAT+Q config with success = 'greedy'")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--generations", type=int, default=60)
+    ap.add_argument("--starts", type=int, default=20, help="perturbed starts")
+    ap.add_argument("--set", dest="overrides", action="append", default=[])
+    ap.add_argument("--out", default="runs/robust_census")
+    args = ap.parse_args()
+    if args.generations < 1 or args.starts < 1:
+        sys.exit("robust_census.py: error: --generations and --starts must be >= 1")
+    try:
+        cfg, exp = experiments.load(
+            args.config, [*args.overrides, f"neatq.generations={args.generations}"],
+            args.seed)
+    except C.ConfigError as err:
+        sys.exit(f"robust_census.py: error: {err}")
+    if cfg["neatq"].get("success") != "greedy":
+        sys.exit("robust_census.py: error: needs neatq.success = 'greedy'")
+    out = Path(args.out)
+    run = RunDir.create(out, force=True)
+    run.write_config(cfg)
+    lines = (out / "census.jsonl").open("w")
+    greedy_test = NP.NeatQProgram._greedy_test
+
+    def counted(program, pop, res, gen, stats):
+        test = greedy_test(program, pop, res, gen, stats)
+        rec = census(program, pop, res, gen, stats, test, args.starts)
+        lines.write(json.dumps(rec) + "\n")
+        lines.flush()
+        print("  ".join(f"{k} {v}" for k, v in rec.items()), flush=True)
+        return test
+
+    NP.NeatQProgram._greedy_test = counted
+    summary = train_config(cfg, exp, run)
+    print(f"solved: {summary.get('solved')}, generation "
+          f"{summary.get('generation_solved')}, {summary.get('wall_time_s'):.0f} s "
+          "(with the census' own episodes)")
+
+
+if __name__ == "__main__":
+    main()
