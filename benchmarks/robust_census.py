@@ -1,7 +1,8 @@
 """When do robust frozen walkers appear in a run? A census per generation (issue #13)
 
     python benchmarks/robust_census.py configs/walker_neatq_robust.toml --seed 4 \\
-        --generations 60 --starts 20 [--set section.key=value ...] [--out DIR]
+        --generations 60 --starts 20 [--set section.key=value ...] [--out DIR] \\
+        [--force]
 
 Not a timing. Trains the config as ``neatq train CONFIG --seed N`` does (the same
 generations, decisions and solution), and after each generation's greedy test
@@ -73,6 +74,8 @@ def main() -> None:
     ap.add_argument("--starts", type=int, default=20, help="perturbed starts")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--out", default="runs/robust_census")
+    ap.add_argument("--force", action="store_true",
+                    help="replace the run that --out already holds")
     args = ap.parse_args()
     if args.generations < 1 or args.starts < 1:
         sys.exit("robust_census.py: error: --generations and --starts must be >= 1")
@@ -85,7 +88,13 @@ def main() -> None:
     if cfg["neatq"].get("success") != "greedy":
         sys.exit("robust_census.py: error: needs neatq.success = 'greedy'")
     out = Path(args.out)
-    run = RunDir.create(out, force=True)
+    if (out / "config.toml").exists() and not args.force:
+        sys.exit(f"robust_census.py: error: --out {out} already holds a run; "
+                 "use --force to replace it")
+    try:
+        run = RunDir.create(out, force=args.force)
+    except C.ConfigError as err:  # another run there, or a live process on it
+        sys.exit(f"robust_census.py: error: {err}")
     run.write_config(cfg)
     lines = (out / "census.jsonl").open("w")
     greedy_test = NP.NeatQProgram._greedy_test
