@@ -43,14 +43,12 @@ CENSUS_KEY = 0xCE25  # folded into the generation key: not a key the run draws
 
 def census(program: NP.NeatQProgram, pop: Any, res: Any, gen: int, stats: Any,
            test: dict[str, Any], starts: int) -> dict[str, Any]:
-    """Every network's rate from ``starts`` perturbed starts and its standard-start
-    walk, as :func:`summarise`'s record."""
+    """Every network's rate from ``starts`` perturbed starts, with the greedy
+    test's standard-start walks and passes, as :func:`summarise`'s record."""
     key = jax.random.fold_in(program._gen_key(gen), CENSUS_KEY)
     everyone = np.arange(pop.node_kind.shape[0])
     rate, _ = program._robust_rates(pop, res, everyone, starts, key, stats)
-    walks = program._frozen_test(pop.node_kind, NP._iters(pop), res.weights,
-                                 test["keys"], program.setup.standard, stats)
-    return summarise(gen, rate, walks["success"].all(-1), test["passed"])
+    return summarise(gen, rate, test["walks"], test["passed"])
 
 
 def summarise(gen: int, rate: np.ndarray, walks: np.ndarray, passed: np.ndarray

@@ -296,7 +296,8 @@ class NeatQProgram(training.SolvingGenerations):
                                 candidate_keys(key, self.greedy_starts),
                                 self.setup.standard, stats)
         passed = np.array(out["success"].all(-1))
-        test = {"passed": passed, "keys": candidate_keys(key, self.greedy_starts),
+        test = {"passed": passed, "walks": passed.copy(),  # before the stages
+                "keys": candidate_keys(key, self.greedy_starts),
                 "returns": out["returns"], "env_steps": out["env_steps"],
                 "episodes": out["episodes"]}
         stages = (("robust_rate", self.robust_episodes),
