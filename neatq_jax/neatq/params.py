@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-TD_UPDATES = ("seed", "autodiff")
+TD_UPDATES = ("seed", "autodiff", "off")
 SELECTIONS = ("interval_estimation", "uniform")
 SUCCESS_TESTS = ("online", "greedy")
 FITNESS_SHAPES = ("clip", "shift", "rank")

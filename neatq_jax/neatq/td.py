@@ -16,8 +16,9 @@ episode's steps (``carries``: the engine then zeroes it at each start).
 :func:`seed_rule` is the thesis' backprop (listing ``backpropagation``),
 :func:`trace_rule` the same gradient with an accumulating eligibility trace
 (naive Q(λ)), :func:`autodiff_rule` the semi-gradient of ½(target/c − y_a)²
-through an unrolled relaxation, applied with optax SGD. :func:`make_rule` picks
-one, once.
+through an unrolled relaxation, applied with optax SGD, and :func:`off_rule` no
+learning (NEAT alone, the TD ablation's baseline). :func:`make_rule` picks one,
+once.
 """
 
 from __future__ import annotations
@@ -263,14 +264,34 @@ def autodiff_rule(iters: int, no_change_threshold: float) -> TDRule:
     return TDRule(init, update)
 
 
+def off_rule() -> TDRule:
+    """No learning (``td_update = "off"``): the weights never change.
+
+    The seed rule with α = 0 (``alpha0 = 0``) plays the same episodes, its every
+    step being ``w + 0``, but still computes them; without the update XLA drops
+    the TD phase of the step (and fuses the rest differently, so a return may
+    differ in its last bit).
+    """
+
+    def init(forward: Forward, _memo: Any) -> None:
+        return None
+
+    def update(nets: LaneNets, memo: None, err: TDError, hp: Hyper):
+        return nets.w, jnp.zeros_like(err.delta), memo
+
+    return TDRule(init, update)
+
+
 def make_rule(td_update: str, autodiff_iters: int, no_change_threshold: float,
               trace_decay: float = 0.0) -> TDRule:
-    """The TD rule named by ``td_update`` (``"seed"`` or ``"autodiff"``); the seed
-    rule with ``trace_decay`` λ > 0 is :func:`trace_rule`."""
+    """The TD rule named by ``td_update`` (``"seed"``, ``"autodiff"`` or
+    ``"off"``); the seed rule with ``trace_decay`` λ > 0 is :func:`trace_rule`."""
     if trace_decay and td_update != "seed":
         raise ValueError("trace_decay > 0 needs td_update = 'seed'")
     if td_update == "seed":
         return trace_rule(trace_decay) if trace_decay else seed_rule()
     if td_update == "autodiff":
         return autodiff_rule(autodiff_iters, no_change_threshold)
+    if td_update == "off":
+        return off_rule()
     raise ValueError(f"unknown td_update {td_update!r}")

@@ -181,6 +181,23 @@ def test_autodiff_generation_learns_as_the_seed_rule_without_hidden_nodes():
     np.testing.assert_allclose(learned["autodiff"], learned["seed"], atol=1e-5)
 
 
+def test_td_off_plays_the_generation_of_alpha_zero_without_learning():
+    # α = 0 makes every seed-rule step w + 0; the off rule leaves the step out.
+    # The two programs fuse differently, so returns may differ in the last bit.
+    cfg = NQ.EngineConfig(selection="uniform", episodes_per_individual=3)
+    pop, alpha_zero = generation(cfg, alpha0=0.0)
+    _, off = generation(NQ.EngineConfig(selection="uniform", episodes_per_individual=3,
+                                        td_update="off"))
+    _, learning = generation(cfg)
+    w0 = np.asarray(jax.vmap(G.dense_weights)(pop))
+    np.testing.assert_array_equal(np.asarray(off.weights), w0)
+    np.testing.assert_array_equal(np.asarray(alpha_zero.weights), w0)
+    chex.assert_trees_all_equal(off.episodes, alpha_zero.episodes)
+    chex.assert_trees_all_equal(off.counts.env_steps, alpha_zero.counts.env_steps)
+    chex.assert_trees_all_close(off.fitness, alpha_zero.fitness, rtol=1e-6)
+    assert not np.array_equal(np.asarray(learning.weights), w0)
+
+
 def test_eligibility_traces_start_at_zero_each_episode_and_act_within_one():
     """With one-step episodes a trace never outlives its first transition, so
     λ = 0.9 learns as the seed rule; on the pendulum's long episodes it does not."""
