@@ -94,22 +94,31 @@ def main() -> None:
     except C.ConfigError as err:  # another run there, or a live process on it
         sys.exit(f"robust_census.py: error: {err}")
     run.write_config(cfg)
-    lines = (out / "census.jsonl").open("w")
+    with (out / "census.jsonl").open("w") as lines:
+        summary = train_with_census(cfg, exp, run, lines, args.starts)
+    print(f"solved: {summary.get('solved')}, generation "
+          f"{summary.get('generation_solved')}, {summary.get('wall_time_s'):.0f} s "
+          "(with the census' own episodes)")
+
+
+def train_with_census(cfg: C.Config, exp: Any, run: RunDir, lines: Any, starts: int
+                      ) -> dict[str, Any]:
+    """``train_config`` with a census after each greedy test, written to ``lines``."""
     greedy_test = NP.NeatQProgram._greedy_test
 
     def counted(program, pop, res, gen, stats):
         test = greedy_test(program, pop, res, gen, stats)
-        rec = census(program, pop, res, gen, stats, test, args.starts)
+        rec = census(program, pop, res, gen, stats, test, starts)
         lines.write(json.dumps(rec) + "\n")
         lines.flush()
         print("  ".join(f"{k} {v}" for k, v in rec.items()), flush=True)
         return test
 
     NP.NeatQProgram._greedy_test = counted
-    summary = train_config(cfg, exp, run)
-    print(f"solved: {summary.get('solved')}, generation "
-          f"{summary.get('generation_solved')}, {summary.get('wall_time_s'):.0f} s "
-          "(with the census' own episodes)")
+    try:
+        return train_config(cfg, exp, run)
+    finally:
+        NP.NeatQProgram._greedy_test = greedy_test
 
 
 if __name__ == "__main__":
