@@ -2,7 +2,7 @@
 
     python benchmarks/robust_census.py configs/walker_neatq_robust.toml --seed 4 \\
         --generations 60 --starts 20 [--set section.key=value ...] [--out DIR] \\
-        [--force]
+        [--force] [--unlearned]
 
 Not a timing. Trains the config as ``neatq train CONFIG --seed N`` does (the same
 generations, decisions and solution), and after each generation's greedy test
@@ -14,6 +14,12 @@ one line per generation: how many networks walk from at least 30, 50 and 60 % of
 the starts, the best rate, how many walk 30 s from the standard start, and
 whether the best-rated network is one of them. Writes the lines as JSON to
 ``--out``/census.jsonl beside the run.
+
+``--unlearned`` takes another census instead: did this generation's TD learning
+make its frozen walkers? It plays every individual's network as it was *before*
+the generation's learning (its genome's weights), frozen and greedy, from the
+greedy test's own standard starts, and counts the networks that walk before
+learning, after it (the greedy test's walks), both, and only after.
 """
 
 from __future__ import annotations
@@ -51,6 +57,27 @@ def census(program: NP.NeatQProgram, pop: Any, res: Any, gen: int, stats: Any,
     return summarise(gen, rate, test["walks"], test["passed"])
 
 
+def unlearned_census(program: NP.NeatQProgram, pop: Any, gen: int, stats: Any,
+                     test: dict[str, Any]) -> dict[str, Any]:
+    """Walkers before and after the generation's learning, from the greedy test's
+    standard starts: the unlearned networks are the genomes' own weights."""
+    out = program._frozen_test(pop.node_kind, NP._iters(pop), NP._dense(pop),
+                               test["keys"], program.setup.standard, stats)
+    return count_walkers(gen, np.asarray(out["success"]).all(-1), test["walks"],
+                         test["passed"])
+
+
+def count_walkers(gen: int, before: np.ndarray, after: np.ndarray, passed: np.ndarray
+                  ) -> dict[str, Any]:
+    """One generation's record from each network's frozen walk before and after its
+    learning ``[P]`` (bool) and the greedy test's pass ``[P]``."""
+    before, after = np.asarray(before, bool), np.asarray(after, bool)
+    return {"generation": gen, "walk_unlearned": int(before.sum()),
+            "walk_learned": int(after.sum()), "walk_both": int((before & after).sum()),
+            "walk_only_learned": int((after & ~before).sum()),
+            "passed_test": int(np.asarray(passed).sum())}
+
+
 def summarise(gen: int, rate: np.ndarray, walks: np.ndarray, passed: np.ndarray
               ) -> dict[str, Any]:
     """One generation's record from each network's perturbed-start rate ``[P]``,
@@ -74,6 +101,8 @@ def main() -> None:
     ap.add_argument("--out", default="runs/robust_census")
     ap.add_argument("--force", action="store_true",
                     help="replace the run that --out already holds")
+    ap.add_argument("--unlearned", action="store_true",
+                    help="count walkers before and after each generation's learning")
     args = ap.parse_args()
     if args.generations < 1 or args.starts < 1:
         sys.exit("robust_census.py: error: --generations and --starts must be >= 1")
@@ -95,20 +124,23 @@ def main() -> None:
         sys.exit(f"robust_census.py: error: {err}")
     run.write_config(cfg)
     with (out / "census.jsonl").open("w") as lines:
-        summary = train_with_census(cfg, exp, run, lines, args.starts)
+        summary = train_with_census(cfg, exp, run, lines, args.starts,
+                                    args.unlearned)
     print(f"solved: {summary.get('solved')}, generation "
           f"{summary.get('generation_solved')}, {summary.get('wall_time_s'):.0f} s "
           "(with the census' own episodes)")
 
 
-def train_with_census(cfg: C.Config, exp: Any, run: RunDir, lines: Any, starts: int
-                      ) -> dict[str, Any]:
-    """``train_config`` with a census after each greedy test, written to ``lines``."""
+def train_with_census(cfg: C.Config, exp: Any, run: RunDir, lines: Any, starts: int,
+                      unlearned: bool = False) -> dict[str, Any]:
+    """``train_config`` with a census after each greedy test, written to ``lines``
+    (:func:`unlearned_census` if ``unlearned``, else :func:`census`)."""
     greedy_test = NP.NeatQProgram._greedy_test
 
     def counted(program, pop, res, gen, stats):
         test = greedy_test(program, pop, res, gen, stats)
-        rec = census(program, pop, res, gen, stats, test, starts)
+        rec = (unlearned_census(program, pop, gen, stats, test) if unlearned else
+               census(program, pop, res, gen, stats, test, starts))
         lines.write(json.dumps(rec) + "\n")
         lines.flush()
         print("  ".join(f"{k} {v}" for k, v in rec.items()), flush=True)

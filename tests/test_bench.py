@@ -336,3 +336,14 @@ def test_robust_census_counts_every_network_and_reads_the_best_rated_one():
                    "at_least_0.6": 1, "best_rate": 0.65, "standard_walkers": 3,
                    "best_rated_walks": False, "passed_test": 1}
     assert census.summarise(8, rate, ~walks, passed)["best_rated_walks"] is True
+
+
+def test_unlearned_census_tells_walks_that_learning_made_from_inherited_ones():
+    """benchmarks/robust_census.py --unlearned: networks that walk before their
+    generation's learning, after it, both, and only after."""
+    census = _bench_module("robust_census")
+    before = np.array([True, True, False, False, False])
+    after = np.array([True, False, True, True, False])
+    rec = census.count_walkers(3, before, after, np.array([0, 0, 1, 0, 0], bool))
+    assert rec == {"generation": 3, "walk_unlearned": 2, "walk_learned": 3,
+                   "walk_both": 1, "walk_only_learned": 2, "passed_test": 1}
