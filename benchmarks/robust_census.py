@@ -19,7 +19,8 @@ whether the best-rated network is one of them. Writes the lines as JSON to
 make its frozen walkers? It plays every individual's network as it was *before*
 the generation's learning (its genome's weights), frozen and greedy, from the
 greedy test's own standard starts, and counts the networks that walk before
-learning, after it (the greedy test's walks), both, and only after.
+learning, after it (the greedy test's walks), both, and only after, and how many
+of the networks that passed the test walked only after.
 """
 
 from __future__ import annotations
@@ -57,25 +58,32 @@ def census(program: NP.NeatQProgram, pop: Any, res: Any, gen: int, stats: Any,
     return summarise(gen, rate, test["walks"], test["passed"])
 
 
-def unlearned_census(program: NP.NeatQProgram, pop: Any, gen: int, stats: Any,
-                     test: dict[str, Any]) -> dict[str, Any]:
+def unlearned_census(program: NP.NeatQProgram, pop: Any, res: Any, gen: int,
+                     stats: Any, test: dict[str, Any]) -> dict[str, Any]:
     """Walkers before and after the generation's learning, from the greedy test's
     standard starts: the unlearned networks are the genomes' own weights."""
     out = program._frozen_test(pop.node_kind, NP._iters(pop), NP._dense(pop),
                                test["keys"], program.setup.standard, stats)
     return count_walkers(gen, np.asarray(out["success"]).all(-1), test["walks"],
-                         test["passed"])
+                         test["passed"], np.asarray(res.score))
 
 
-def count_walkers(gen: int, before: np.ndarray, after: np.ndarray, passed: np.ndarray
-                  ) -> dict[str, Any]:
+def count_walkers(gen: int, before: np.ndarray, after: np.ndarray, passed: np.ndarray,
+                  score: np.ndarray) -> dict[str, Any]:
     """One generation's record from each network's frozen walk before and after its
-    learning ``[P]`` (bool) and the greedy test's pass ``[P]``."""
+    learning ``[P]`` (bool), the greedy test's pass ``[P]`` and NEAT's score
+    ``[P]``: of the networks that passed, the run saves the best-scored one
+    (``saved_walked_unlearned``: whether it walked before learning; None if none
+    passed)."""
     before, after = np.asarray(before, bool), np.asarray(after, bool)
+    passed = np.asarray(passed, bool)
+    saved = int(np.argmax(np.where(passed, score, -np.inf)))
     return {"generation": gen, "walk_unlearned": int(before.sum()),
             "walk_learned": int(after.sum()), "walk_both": int((before & after).sum()),
             "walk_only_learned": int((after & ~before).sum()),
-            "passed_test": int(np.asarray(passed).sum())}
+            "passed_test": int(passed.sum()),
+            "passed_only_learned": int((passed & ~before).sum()),
+            "saved_walked_unlearned": bool(before[saved]) if passed.any() else None}
 
 
 def summarise(gen: int, rate: np.ndarray, walks: np.ndarray, passed: np.ndarray
@@ -139,7 +147,7 @@ def train_with_census(cfg: C.Config, exp: Any, run: RunDir, lines: Any, starts: 
 
     def counted(program, pop, res, gen, stats):
         test = greedy_test(program, pop, res, gen, stats)
-        rec = (unlearned_census(program, pop, gen, stats, test) if unlearned else
+        rec = (unlearned_census(program, pop, res, gen, stats, test) if unlearned else
                census(program, pop, res, gen, stats, test, starts))
         lines.write(json.dumps(rec) + "\n")
         lines.flush()

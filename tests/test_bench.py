@@ -344,6 +344,13 @@ def test_unlearned_census_tells_walks_that_learning_made_from_inherited_ones():
     census = _bench_module("robust_census")
     before = np.array([True, True, False, False, False])
     after = np.array([True, False, True, True, False])
-    rec = census.count_walkers(3, before, after, np.array([0, 0, 1, 0, 0], bool))
+    passed = np.array([1, 0, 1, 0, 0], bool)
+    score = np.array([0.5, 9.0, 0.7, 0.1, 0.0])  # the saved one: the best that passed
+    rec = census.count_walkers(3, before, after, passed, score)
     assert rec == {"generation": 3, "walk_unlearned": 2, "walk_learned": 3,
-                   "walk_both": 1, "walk_only_learned": 2, "passed_test": 1}
+                   "walk_both": 1, "walk_only_learned": 2, "passed_test": 2,
+                   "passed_only_learned": 1, "saved_walked_unlearned": False}
+    rec = census.count_walkers(3, before, after, passed, score + [0.3, 0, 0, 0, 0])
+    assert rec["saved_walked_unlearned"] is True
+    assert census.count_walkers(4, before, after, ~before & before,
+                                score)["saved_walked_unlearned"] is None
