@@ -72,12 +72,11 @@ def count_walkers(gen: int, before: np.ndarray, after: np.ndarray, passed: np.nd
                   score: np.ndarray) -> dict[str, Any]:
     """One generation's record from each network's frozen walk before and after its
     learning ``[P]`` (bool), the greedy test's pass ``[P]`` and NEAT's score
-    ``[P]``: of the networks that passed, the run saves the best-scored one
-    (``saved_walked_unlearned``: whether it walked before learning; None if none
-    passed)."""
+    ``[P]``; ``saved_walked_unlearned``: whether the network the run saves
+    walked before learning (None if none passed)."""
     before, after = np.asarray(before, bool), np.asarray(after, bool)
     passed = np.asarray(passed, bool)
-    saved = int(np.argmax(np.where(passed, score, -np.inf)))
+    saved = NP.saved_individual(passed, score)
     return {"generation": gen, "walk_unlearned": int(before.sum()),
             "walk_learned": int(after.sum()), "walk_both": int((before & after).sum()),
             "walk_only_learned": int((after & ~before).sum()),

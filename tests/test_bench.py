@@ -340,7 +340,8 @@ def test_robust_census_counts_every_network_and_reads_the_best_rated_one():
 
 def test_unlearned_census_tells_walks_that_learning_made_from_inherited_ones():
     """benchmarks/robust_census.py --unlearned: networks that walk before their
-    generation's learning, after it, both, and only after."""
+    generation's learning, after it, both, and only after, and whether the network
+    the run saves (the best-scored that passed) walked before."""
     census = _bench_module("robust_census")
     before = np.array([True, True, False, False, False])
     after = np.array([True, False, True, True, False])
@@ -352,5 +353,6 @@ def test_unlearned_census_tells_walks_that_learning_made_from_inherited_ones():
                    "passed_only_learned": 1, "saved_walked_unlearned": False}
     rec = census.count_walkers(3, before, after, passed, score + [0.3, 0, 0, 0, 0])
     assert rec["saved_walked_unlearned"] is True
-    assert census.count_walkers(4, before, after, ~before & before,
-                                score)["saved_walked_unlearned"] is None
+    none = np.zeros(5, bool)
+    assert census.count_walkers(4, before, after, none, score)[
+        "saved_walked_unlearned"] is None

@@ -134,6 +134,12 @@ def _iters(pop: G.Population) -> jax.Array:
     return jax.vmap(G.max_iterations)(pop)
 
 
+def saved_individual(passed: np.ndarray, score: np.ndarray) -> int:
+    """The individual a greedy-criterion run saves of those that passed the
+    greedy test ``[P]`` (bool): the one with the highest NEAT score ``[P]``."""
+    return int(np.argmax(np.where(passed, score, -np.inf)))
+
+
 def scaled_starts(perturbed: Any, scale: float) -> Any:
     """The task's perturbed-start params with their ``start_noise`` times ``scale``
     (the greedy test's ``greedy_perturbed_scale``); a task whose params carry no
@@ -373,8 +379,7 @@ class NeatQProgram(training.SolvingGenerations):
         else:
             if not test["passed"].any():
                 return None
-            score = np.where(test["passed"], np.asarray(res.score), -np.inf)
-            ind = int(np.argmax(score))
+            ind = saved_individual(test["passed"], np.asarray(res.score))
             genome, w = _individual(pop, res.weights, ind)
             rows, rewards, live, _ = jax.device_get(_rollouts(
                 w, genome, self.frozen, self.setup.standard, self.hp, test["keys"][:1],
