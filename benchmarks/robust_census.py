@@ -19,8 +19,9 @@ whether the best-rated network is one of them. Writes the lines as JSON to
 make its frozen walkers? It plays every individual's network as it was *before*
 the generation's learning (its genome's weights), frozen and greedy, from the
 greedy test's own standard starts, and counts the networks that walk before
-learning, after it (the greedy test's walks), both, and only after, and how many
-of the networks that passed the test walked only after.
+learning, after it (the greedy test's walks), both, and only after; how many of
+the networks that passed the test walked only after; and whether the one the run
+saves walked before.
 """
 
 from __future__ import annotations
