@@ -182,6 +182,7 @@ class NeatQProgram(training.SolvingGenerations):
         self.robust_episodes = cfg["neatq"]["greedy_perturbed"]
         self.robust_rate = cfg["neatq"]["greedy_perturbed_rate"]
         self.confirm_episodes = cfg["neatq"]["greedy_confirm"]
+        self.alone = cfg["neatq"]["greedy_alone"]
         self.robust_starts = scaled_starts(setup.perturbed,
                                            cfg["neatq"]["greedy_perturbed_scale"])
         self.score = cfg["neatq"]["score"]
@@ -193,6 +194,9 @@ class NeatQProgram(training.SolvingGenerations):
             progress.message(f"neatq: {self.engine.groups} selection groups over "
                              f"{self.mesh.size} devices")
         self.frozen = NQ.Frozen(self.task, self.spec, neat, setup.scaling)
+        # One lane, one episode a call: the shapes of a user's own loop, whose
+        # float32 rounding a batched program need not share.
+        self.frozen_alone = self.frozen._replace(lanes=1)
         self._compiled: Any = None
 
     # -- state -----------------------------------------------------------------
@@ -307,10 +311,12 @@ class NeatQProgram(training.SolvingGenerations):
     def _greedy_test(self, pop: G.Population, res: NQ.GenerationResult, gen: int,
                      stats: Any) -> dict[str, Any]:
         """Every individual's learned network, frozen, from ``greedy_starts``
-        standard starts; those that pass all, also from ``greedy_perturbed``
-        perturbed starts, ``greedy_perturbed_scale`` × the task's perturbation in
-        size (a success rate of ``greedy_perturbed_rate`` needed), and those that
-        pass that, from ``greedy_confirm`` fresh ones at the same rate."""
+        standard starts; with ``greedy_alone``, those that pass all, again from
+        the same starts one episode at a time (:meth:`_alone_pass`); those that
+        pass, also from ``greedy_perturbed`` perturbed starts,
+        ``greedy_perturbed_scale`` × the task's perturbation in size (a success
+        rate of ``greedy_perturbed_rate`` needed), and those that pass that, from
+        ``greedy_confirm`` fresh ones at the same rate."""
         t0 = time.perf_counter()
         key = jax.random.fold_in(self._gen_key(gen), 0x6EED)
         out = self._frozen_test(pop.node_kind, _iters(pop), res.weights,
@@ -321,6 +327,9 @@ class NeatQProgram(training.SolvingGenerations):
                 "keys": candidate_keys(key, self.greedy_starts),
                 "returns": out["returns"], "env_steps": out["env_steps"],
                 "episodes": out["episodes"]}
+        if self.alone and passed.any():
+            idx = np.flatnonzero(passed)
+            passed[idx] = self._alone_pass(pop, res, idx, test, stats)
         stages = (("robust_rate", self.robust_episodes),
                   ("confirm_rate", self.confirm_episodes))
         for stage, (field, episodes) in enumerate(stages, start=1):
@@ -354,6 +363,29 @@ class NeatQProgram(training.SolvingGenerations):
         steps = out["steps"][: len(idx)]
         return won.mean(-1), {"env_steps": int(steps.sum()), "episodes": won.size}
 
+    def _alone_pass(self, pop: G.Population, res: NQ.GenerationResult,
+                    idx: np.ndarray, test: dict[str, Any], stats: Any
+                    ) -> np.ndarray:
+        """Whether the learned networks ``idx`` succeed from every standard start
+        of ``test`` played alone ``[len(idx)]``: one episode per call of the
+        frozen program on one lane, the shapes of a plain loop over the task
+        (a 30 s frozen walk can hinge on the last bit of rounding). The
+        episodes' cost is added to ``test``'s."""
+        won = np.ones(len(idx), bool)
+        for row, ind in enumerate(idx):
+            for key in test["keys"]:
+                out = self._frozen_test(pop.node_kind[ind:ind + 1],
+                                        _iters(pop)[ind:ind + 1],
+                                        res.weights[ind:ind + 1], key[None],
+                                        self.setup.standard, stats,
+                                        self.frozen_alone)
+                test["env_steps"] += out["env_steps"]
+                test["episodes"] += out["episodes"]
+                if not out["success"].all():
+                    won[row] = False
+                    break
+        return won
+
     def _robust_returns(self, pop, res, gen, stats, test) -> np.ndarray:
         """Frozen greedy returns ``[P, k]`` from ``score_episodes`` perturbed starts
         (their cost is added to the test's)."""
@@ -365,17 +397,18 @@ class NeatQProgram(training.SolvingGenerations):
         test["episodes"] += out["episodes"]
         return out["returns"]
 
-    def _frozen_test(self, kinds, iters, weights, keys, params, stats
-                     ) -> dict[str, Any]:
+    def _frozen_test(self, kinds, iters, weights, keys, params, stats,
+                     frozen: NQ.Frozen | None = None) -> dict[str, Any]:
         """Greedy episodes of ``weights [K, N, N]``, each from every start of
-        ``keys [n]``: successes and returns ``[K, n]``."""
+        ``keys [n]`` (on ``frozen``'s lanes, default the test's): successes and
+        returns ``[K, n]``."""
         n, k = keys.shape[0], weights.shape[0]
 
         def rep(x):
             return jnp.repeat(x, n, axis=0)
 
         out = jax.device_get(_frozen(rep(weights), rep(kinds), rep(iters),
-                                     jnp.tile(keys, k), self.frozen, params,
+                                     jnp.tile(keys, k), frozen or self.frozen, params,
                                      self.hp, stats))
         return {"success": out.success.reshape(k, n), "returns": out.ret.reshape(k, n),
                 "steps": out.length.reshape(k, n), "env_steps": int(out.length.sum()),

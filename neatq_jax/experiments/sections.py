@@ -132,6 +132,10 @@ def neatq_section(episodes_per_individual: int, lanes: int, *,
             "the task's test (the thesis); greedy: a frozen network does (ε = 0)"),
         "greedy_episodes": C.integer(
             1, "greedy test: starts a frozen network must all succeed from", lo=1),
+        "greedy_alone": C.boolean(
+            False, "greedy test: a network that passes the standard starts must "
+            "also pass them played alone, one episode in a one-lane program, which "
+            "rounds as a plain Python loop over the task does"),
         "greedy_perturbed": C.integer(
             0, "greedy test: also this many perturbed starts, for networks that "
             "pass the standard ones (0: none)", lo=0),

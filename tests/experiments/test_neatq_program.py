@@ -280,6 +280,50 @@ def test_the_confirmation_replays_only_the_networks_that_pass_and_must_pass_too(
     chex.assert_trees_all_equal(np.flatnonzero(test["passed"]), np.array([0, 1, 3]))
 
 
+def test_the_alone_stage_replays_each_passing_network_on_one_lane_and_must_pass(
+        tmp_path):
+    # Networks 0-3 pass the batched test from both standard starts. Played alone,
+    # one episode a call, network 2 fails from the second start: so 0, 1 and 3
+    # go on to the perturbed test, and only they may be saved.
+    prog = _program(tmp_path, "alone", ["neatq.success=greedy",
+                                        "neatq.greedy_episodes=2",
+                                        "neatq.greedy_alone=true",
+                                        "neatq.greedy_perturbed=3"])
+    pop = G.init(prog.k_init, prog.neat).population
+    n = prog.neat.pop_size
+    alone, robust_calls = [], []
+
+    def frozen_test(kinds, iters, weights, keys, params, stats, frozen=None):
+        if frozen is None:  # the batched test of every network
+            success = np.zeros((n, 2), bool)
+            success[:4] = True
+            return {"success": success, "returns": np.zeros((n, 2)),
+                    "env_steps": 10 * n, "episodes": 2 * n}
+        assert frozen.lanes == 1 and weights.shape[0] == keys.shape[0] == 1
+        ind = int(weights[0, 0, 0])
+        alone.append((ind, jax.random.key_data(keys[0]).tolist()))
+        won = not (ind == 2 and [i for i, _ in alone].count(2) == 2)
+        return {"success": np.array([[won]]), "returns": np.zeros((1, 1)),
+                "env_steps": 5, "episodes": 1}
+
+    def robust(_pop, _res, idx, episodes, key, _stats):
+        robust_calls.append(idx.tolist())
+        return np.ones(len(idx)), {"env_steps": 0, "episodes": 0}
+
+    prog._frozen_test, prog._robust_rates = frozen_test, robust
+    weights = jnp.arange(n, dtype=jnp.float32).reshape(n, 1, 1)
+    test = prog._greedy_test(pop, SimpleNamespace(weights=weights), 1, None)
+    assert [i for i, _ in alone] == [0, 0, 1, 1, 2, 2, 3, 3]
+    assert alone[0][1] != alone[1][1] and alone[0][1] == alone[2][1]  # both starts
+    assert robust_calls == [[0, 1, 3]]
+    chex.assert_trees_all_equal(np.flatnonzero(test["passed"]), np.array([0, 1, 3]))
+    assert test["episodes"] == 2 * n + 8 and test["env_steps"] == 10 * n + 40
+    # Off (the default), the batched test decides alone.
+    prog.alone, alone[:], robust_calls[:] = False, [], []
+    test = prog._greedy_test(pop, SimpleNamespace(weights=weights), 1, None)
+    assert not alone and robust_calls == [[0, 1, 2, 3]]
+
+
 # The NEAT sizes of the smoke pendulum config: NEAT's programs are shared.
 SMALL_NEAT = ["--set", "neat.pop_size=40", "--set", "neat.n_max=12", "--set",
               "neat.c_max=40"]
