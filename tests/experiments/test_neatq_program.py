@@ -242,16 +242,20 @@ def test_the_robust_test_plays_scaled_starts_and_compiles_once_per_size(tmp_path
     assert not out.exists()
 
 
+def _greedy_program(tmp_path, name, sets):
+    """A greedy-criterion smoke program with ``sets``, its initial population and
+    the population's size."""
+    prog = _program(tmp_path, name, ["neatq.success=greedy", *sets])
+    return prog, G.init(prog.k_init, prog.neat).population, prog.neat.pop_size
+
+
 def test_the_confirmation_replays_only_the_networks_that_pass_and_must_pass_too(
         tmp_path):
     # Standard starts: networks 0-3 pass. The perturbed test (3 starts, rate 0.6)
     # keeps 0, 1, 3; the confirmation (5 fresh starts, the same rate) keeps 1, 3.
-    prog = _program(tmp_path, "confirm", ["neatq.success=greedy",
-                                          "neatq.greedy_perturbed=3",
-                                          "neatq.greedy_perturbed_rate=0.6",
-                                          "neatq.greedy_confirm=5"])
-    pop = G.init(prog.k_init, prog.neat).population
-    n = prog.neat.pop_size
+    prog, pop, n = _greedy_program(tmp_path, "confirm", [
+        "neatq.greedy_perturbed=3", "neatq.greedy_perturbed_rate=0.6",
+        "neatq.greedy_confirm=5"])
     rates = {3: {0: 1.0, 1: 2 / 3, 2: 1 / 3, 3: 1.0}, 5: {0: 0.4, 1: 0.8, 3: 0.6}}
     calls = []
 
@@ -285,12 +289,9 @@ def test_the_alone_stage_replays_each_passing_network_on_one_lane_and_must_pass(
     # Networks 0-3 pass the batched test from both standard starts. Played alone,
     # one episode a call, network 2 fails from the second start: so 0, 1 and 3
     # go on to the perturbed test, and only they may be saved.
-    prog = _program(tmp_path, "alone", ["neatq.success=greedy",
-                                        "neatq.greedy_episodes=2",
-                                        "neatq.greedy_alone=true",
-                                        "neatq.greedy_perturbed=3"])
-    pop = G.init(prog.k_init, prog.neat).population
-    n = prog.neat.pop_size
+    prog, pop, n = _greedy_program(tmp_path, "alone", [
+        "neatq.greedy_episodes=2", "neatq.greedy_alone=true",
+        "neatq.greedy_perturbed=3"])
     alone, robust_calls = [], []
 
     def frozen_test(kinds, iters, weights, keys, params, stats, frozen=None):
