@@ -14,7 +14,9 @@ the run::
 ``act`` and ``q`` take one observation ``[n_obs]`` or a batch ``[..., n_obs]``.
 One caveat (docs/results.md): a walker episode is chaotic, and XLA rounds a
 single episode's program differently from a batch's, so a saved walker that
-walked in the run's batched test may fall when played one step at a time.
+walked in the run's batched test may fall when played one step at a time. A run
+with ``[neatq] greedy_alone = true`` (the flagship's) saves only networks that also
+passed played alone, one episode on one lane, as here.
 """
 
 from __future__ import annotations
