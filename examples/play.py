@@ -4,7 +4,9 @@
 
 ``load_controller`` gives the run's task, its params and the network's greedy
 ``act``; the loop below is all a controller needs. (A walker played one step at
-a time may fall sooner than in the run's batched test: docs/results.md.)
+a time may fall sooner than in the run's batched test: docs/results.md; the run's
+``summary.json`` → ``alone`` and ``neatq evaluate RUN_DIR`` say whether it walks
+played alone, as here.)
 """
 
 from __future__ import annotations

@@ -15,8 +15,9 @@ the run::
 One caveat (docs/results.md): a walker episode is chaotic, and XLA rounds a
 single episode's program differently from a batch's, so a saved walker that
 walked in the run's batched test may fall when played one step at a time. A run
-with ``[neatq] greedy_alone = true`` (the flagship's) saves only networks that also
-passed played alone, one episode on one lane, as here.
+with ``[neatq] greedy_alone = true`` (the flagship's and ``walker_neatq_robust``'s)
+saves only networks that also passed played alone, one episode on one lane, as
+here; any run's ``summary.json`` → ``alone`` says how its network did so.
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 from _shared_runs import shared_run
 
 from neatq_jax import genome as G
@@ -34,12 +35,17 @@ def test_ask_tell_example_evolves_on_its_own_fitness(capsys):
     assert "generation 3: best" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("task", ["pendulum", "walker"])
 def test_play_example_replays_the_runs_greedy_episode_in_a_plain_loop(
-        tmp_path_factory):
-    run = shared_run(tmp_path_factory, "pendulum")  # every episode starts at rest
+        tmp_path_factory, task):
+    run = shared_run(tmp_path_factory, task)  # both start from their fixed start
     summary = json.loads((run / "summary.json").read_text())
     played = _module("play").play(str(run))
-    assert played["steps"] == summary["greedy"]["env_steps"]
-    assert played["success"] == summary["greedy"]["success"]
-    np.testing.assert_allclose(played["return"], summary["greedy"]["return"],
-                               rtol=1e-4)
+    # The summary's `alone` episode is the plain loop's (one episode, one lane).
+    # The batched `greedy` one rounds otherwise: the pendulum's still agrees, the
+    # walker's return does not (-0.34274 against the loop's -0.34259 here).
+    for episode in ("alone", "greedy") if task == "pendulum" else ("alone",):
+        assert played["steps"] == summary[episode]["env_steps"], episode
+        assert played["success"] == summary[episode]["success"], episode
+        np.testing.assert_allclose(played["return"], summary[episode]["return"],
+                                   rtol=1e-5, err_msg=episode)

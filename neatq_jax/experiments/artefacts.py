@@ -8,10 +8,12 @@ Files (columns are documented in the README):
 - ``solving_episode.csv``: the episode that met the success test, per step;
 - ``trajectory.csv``: the network's frozen greedy episode from the task's start.
 
-A network is judged frozen (no learning) three ways (:func:`judge_network`):
-``greedy`` (ε = 0 from the task's start), ``exploring`` (the success rate of
-:data:`EXPLORING_EPISODES` ε-greedy episodes) and ``perturbed`` (the success
-rate of greedy episodes from perturbed starts).
+A network is judged frozen (no learning) four ways (:func:`judge_network`):
+``greedy`` (ε = 0 from the task's start), ``alone`` (a greedy episode from that
+start played alone, one episode on one lane: the shapes of a user's plain loop),
+``exploring`` (the success rate of :data:`EXPLORING_EPISODES` ε-greedy
+episodes) and ``perturbed`` (the success rate of greedy episodes from perturbed
+starts).
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ def eval_key(seed: int, purpose: int) -> jax.Array:
     return jax.random.fold_in(jax.random.key(seed), purpose)
 
 
-EXPLORING_KEY, PERTURBED_KEY = 0x5EED, 0x9E27
+EXPLORING_KEY, PERTURBED_KEY, ALONE_KEY = 0x5EED, 0x9E27, 0xA10E
 
 
 def write_trace(run: RunDir | None, name: str, rows: np.ndarray, fields, dt: float
@@ -202,20 +204,40 @@ def judge_network(genome: G.Genome, program: Any, stats: Any, run: RunDir | None
     exploring = {"episodes": n, "epsilon": program.cfg["neatq"]["epsilon"],
                  "success_rate": float(np.mean(won[1:])),
                  "mean_return": float(np.mean(np.sum(rewards[1:], axis=-1)))}
-    return {"greedy": greedy, "exploring": exploring,
+    return {"greedy": greedy, "alone": alone(genome, program, stats),
+            "exploring": exploring,
             "perturbed": perturbed(genome, program, stats, perturb, starts)}
 
 
+def alone(genome: G.Genome, program: Any, stats: Any) -> dict[str, Any]:
+    """A greedy episode from the task's standard start played alone (a random
+    start drawn from the run seed's key): one episode on one lane of the frozen
+    program (``program.frozen_alone``), the test of ``greedy_alone``.
+
+    XLA compiles a batch of one to other (scalar) code than a batch of many, and
+    a long frozen walk can hinge on the last bit of rounding, so a network can
+    pass the batched ``greedy`` episode and fall here, as in a user's plain loop
+    (``examples/play.py``; tests/experiments/test_artefacts.py)."""
+    out = perturbed_outcomes(genome, program, stats, 1, program.setup.standard,
+                             eval_key(program.cfg["seed"], ALONE_KEY),
+                             program.frozen_alone)
+    return {"success": bool(out.success[0]), "return": float(out.ret[0]),
+            "env_steps": int(out.length[0])}
+
+
 def perturbed_outcomes(genome: G.Genome, program: Any, stats: Any, episodes: int,
-                       starts: Any = None, key: jax.Array | None = None) -> Any:
+                       starts: Any = None, key: jax.Array | None = None,
+                       frozen: NQ.Frozen | None = None) -> Any:
     """Per-episode outcomes (``[episodes]`` each) of frozen greedy episodes from
     perturbed starts: ``starts`` their params (default the task's
     ``setup.perturbed``), ``key`` their draws (default the run seed's evaluation
-    key; episode i resets from ``jax.random.split(key, episodes)[i]``)."""
+    key; episode i resets from ``jax.random.split(key, episodes)[i]``), played on
+    ``frozen``'s lanes (default the program's)."""
     starts = program.setup.perturbed if starts is None else starts
     key = eval_key(program.cfg["seed"], PERTURBED_KEY) if key is None else key
     return jax.device_get(_frozen(*_perturbed_inputs(key, genome, episodes),
-                                  program.frozen, starts, program.hp, stats))
+                                  frozen or program.frozen, starts, program.hp,
+                                  stats))
 
 
 def perturbed(genome: G.Genome, program: Any, stats: Any, episodes: int,

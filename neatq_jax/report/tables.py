@@ -78,6 +78,8 @@ PENDULUM_EPISODE = [
 GENERIC_EPISODE = [m("success", "success"), m("return", "return"),
                    m("env steps", "env_steps")]
 FROZEN = [
+    m("played alone (one episode, one lane): success", "alone", "success"),
+    m("played alone: env steps", "alone", "env_steps"),
     m("exploring: success rate", "exploring", "success_rate"),
     m("exploring: ε", "exploring", "epsilon"),
     m("exploring: mean return", "exploring", "mean_return"),

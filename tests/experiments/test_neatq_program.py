@@ -346,6 +346,7 @@ def test_greedy_solution_replays_to_success_with_evaluate(tmp_path, capsys):
     assert cli.main(["evaluate", str(out), "--perturb", "20"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["network"] == "solution" and result["greedy"]["success"]
+    assert result["alone"] == summary["alone"] and result["alone"]["success"]
     assert result["perturbed"] == {**result["perturbed"], "episodes": 20,
                                    "success_rate": 1.0}
     # Coin's params carry no start_noise: nothing to scale.
