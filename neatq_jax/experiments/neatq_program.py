@@ -330,6 +330,8 @@ class NeatQProgram(training.SolvingGenerations):
         if self.alone and passed.any():
             idx = np.flatnonzero(passed)
             passed[idx] = self._alone_pass(pop, res, idx, test, stats)
+        if self.alone:
+            test["alone_passed"] = int(passed.sum())
         stages = (("robust_rate", self.robust_episodes),
                   ("confirm_rate", self.confirm_episodes))
         for stage, (field, episodes) in enumerate(stages, start=1):
@@ -475,11 +477,12 @@ class NeatQProgram(training.SolvingGenerations):
         record["solved"] = bool(res.solution.found)  # the online test; see below
         if test is not None:
             record.update(greedy_passed=int(test["passed"].sum()),
+                          greedy_standard_passed=int(test["walks"].sum()),
                           greedy_best_return=float(test["returns"].min(-1).max()),
                           greedy_episodes=test["episodes"],
                           greedy_env_steps=test["env_steps"],
                           greedy_test_s=test["seconds"])
-            for field in ("robust_rate", "confirm_rate"):
+            for field in ("alone_passed", "robust_rate", "confirm_rate"):
                 if field in test:
                     record[f"greedy_{field}"] = test[field]
         if self.engine.success == "greedy":

@@ -201,6 +201,7 @@ def test_greedy_test_never_accepts_a_network_that_fails_frozen(tmp_path):
     state["neat"] = state["neat"]._replace(population=pop)
     state, record = prog.run_step(state, 1)
     assert not record["solved"] and record["greedy_passed"] == 0
+    assert record["greedy_standard_passed"] == 0 and "greedy_alone_passed" not in record
     assert record["greedy_episodes"] == prog.neat.pop_size
     assert not prog.done(state)
 
@@ -319,10 +320,12 @@ def test_the_alone_stage_replays_each_passing_network_on_one_lane_and_must_pass(
     assert robust_calls == [[0, 1, 3]]
     chex.assert_trees_all_equal(np.flatnonzero(test["passed"]), np.array([0, 1, 3]))
     assert test["episodes"] == 2 * n + 8 and test["env_steps"] == 10 * n + 40
+    assert test["walks"].sum() == 4 and test["alone_passed"] == 3  # in metrics.jsonl
     # Off (the default), the batched test decides alone.
     prog.alone, alone[:], robust_calls[:] = False, [], []
     test = prog._greedy_test(pop, SimpleNamespace(weights=weights), 1, None)
     assert not alone and robust_calls == [[0, 1, 2, 3]]
+    assert "alone_passed" not in test
 
 
 # The NEAT sizes of the smoke pendulum config: NEAT's programs are shared.
