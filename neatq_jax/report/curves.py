@@ -149,6 +149,8 @@ def progress_figure(runs: list[Run], out: Path, dt: float | None,
             ax.plot(generations(run), series(run, key) * scale, marker=".",
                     color=colour, label=run.label if len(runs) > 1 else title)
             _solving_star(ax, run, key, scale, colour)
+        if key == "greedy_passed" and len(runs) == 1:
+            _greedy_stages(ax, runs[0])
         if key == "longest_episode_steps" and goal_steps:
             ax.axhline(goal_steps * scale, color="0.4", ls="-.", lw=1,
                        label="success: the full episode")
@@ -162,6 +164,19 @@ def progress_figure(runs: list[Run], out: Path, dt: float | None,
                   "strikes of an episode or (other tasks) the best episode return. "
                   "The metrics count episodes that ended before the generation "
                   "stopped, so the solving episode is drawn as a star.")
+
+
+# The greedy test's earlier stages, drawn under the count that passed them all.
+GREEDY_STAGES = (("greedy_standard_passed", "from the standard start (batched)", "--"),
+                 ("greedy_alone_passed", "and played alone", ":"))
+
+
+def _greedy_stages(ax: Any, run: Run) -> None:
+    """A single run's networks that passed each earlier stage of the greedy test."""
+    for key, label, line in GREEDY_STAGES:
+        if _has([run], key):
+            ax.plot(generations(run), series(run, key), ls=line, lw=1,
+                    color=style.MEAN, label=label)
 
 
 # Where the solving episode (summary.json) sits on a progress panel.

@@ -4,11 +4,13 @@ on it; the walker GIFs have one frame per 50 ms of the episode."""
 import math
 import re
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from PIL import Image
 
-from neatq_jax.report import rundata
+from neatq_jax.report import curves, rundata
+from neatq_jax.report.rundata import Run
 
 from ._util import image_stats
 
@@ -96,3 +98,27 @@ def test_walker_gifs_play_one_frame_per_50_ms(run_dir):
                 frame = np.asarray(gif.convert("RGB"), np.float64)
                 assert frame.std() > 5, i
         np.testing.assert_array_equal(durations, 50)
+
+
+def test_the_greedy_panel_draws_each_stage_of_a_single_runs_test(tmp_path):
+    # Generation 1: 3 networks pass the batched test, 1 of them alone; 2: 2 and 2.
+    metrics = [{"generation": 1, "greedy_passed": 0, "greedy_standard_passed": 3,
+                "greedy_alone_passed": 1},
+               {"generation": 2, "greedy_passed": 1, "greedy_standard_passed": 2,
+                "greedy_alone_passed": 2}]
+    run = Run(path=tmp_path, task="t", kind="generic", cfg={}, summary={},
+              metrics=metrics)
+    fig, ax = plt.subplots()
+    curves._greedy_stages(ax, run)
+    drawn = {line.get_label(): line.get_ydata().tolist() for line in ax.lines}
+    plt.close(fig)
+    assert drawn == {"from the standard start (batched)": [3.0, 2.0],
+                     "and played alone": [1.0, 2.0]}
+    # Without greedy_alone the runs have no such counts: only the first is drawn.
+    for record in metrics:
+        del record["greedy_alone_passed"]
+    fig, ax = plt.subplots()
+    curves._greedy_stages(ax, run)
+    assert [line.get_label() for line in ax.lines] == [
+        "from the standard start (batched)"]
+    plt.close(fig)
