@@ -217,7 +217,7 @@ def alone(genome: G.Genome, program: Any, stats: Any) -> dict[str, Any]:
     XLA compiles a batch of one to other (scalar) code than a batch of many, and
     a long frozen walk can hinge on the last bit of rounding, so a network can
     pass the batched ``greedy`` episode and fall here, as in a user's plain loop
-    (``examples/play.py``; tests/experiments/test_artefacts.py)."""
+    (``examples/play.py``; tests/test_examples.py)."""
     out = perturbed_outcomes(genome, program, stats, 1, program.setup.standard,
                              eval_key(program.cfg["seed"], ALONE_KEY),
                              program.frozen_alone)

@@ -10,7 +10,6 @@ import pytest
 from PIL import Image
 
 from neatq_jax.report import curves, rundata
-from neatq_jax.report.rundata import Run
 
 from ._util import image_stats
 
@@ -106,7 +105,7 @@ def test_the_greedy_panel_draws_each_stage_of_a_single_runs_test(tmp_path):
                 "greedy_alone_passed": 1},
                {"generation": 2, "greedy_passed": 1, "greedy_standard_passed": 2,
                 "greedy_alone_passed": 2}]
-    run = Run(path=tmp_path, task="t", kind="generic", cfg={}, summary={},
+    run = rundata.Run(path=tmp_path, task="t", kind="generic", cfg={}, summary={},
               metrics=metrics)
     fig, ax = plt.subplots()
     curves._greedy_stages(ax, run)
