@@ -327,10 +327,9 @@ class NeatQProgram(training.SolvingGenerations):
                 "keys": candidate_keys(key, self.greedy_starts),
                 "returns": out["returns"], "env_steps": out["env_steps"],
                 "episodes": out["episodes"]}
-        if self.alone and passed.any():
+        if self.alone:
             idx = np.flatnonzero(passed)
             passed[idx] = self._alone_pass(pop, res, idx, test, stats)
-        if self.alone:
             test["alone_passed"] = int(passed.sum())
         stages = (("robust_rate", self.robust_episodes),
                   ("confirm_rate", self.confirm_episodes))
