@@ -213,11 +213,14 @@ def run_compile_log(args) -> None:
 def _neat_compile_times(params) -> None:
     """Compile time of NEAT's ``init`` and ``tell`` at the config's sizes, with the
     options they use (``evolve.FAST_COMPILE``) and two others."""
-    options = {"FAST_COMPILE": evolve.FAST_COMPILE,
-               "level 0, fusion emitters": {"xla_backend_optimization_level": 0,
-                                            "xla_cpu_use_fusion_emitters": True},
-               "XLA defaults": {"xla_backend_optimization_level": 3,
-                                "xla_cpu_use_fusion_emitters": True}}
+    # jaxlib 0.11.1 and later have no switch for the emitters (always on).
+    emitters = ({"xla_cpu_use_fusion_emitters": True}
+                if "xla_cpu_use_fusion_emitters" in evolve.FAST_COMPILE else {})
+    options = {"FAST_COMPILE": evolve.FAST_COMPILE}
+    if emitters:
+        options["level 0, fusion emitters"] = {"xla_backend_optimization_level": 0,
+                                               **emitters}
+    options["XLA defaults"] = {"xla_backend_optimization_level": 3, **emitters}
     key = jax.random.key_data(jax.random.key(0))
     born = evolve.init.lower(key, params)
     state = born.compile()(key)

@@ -10,16 +10,18 @@ import os
 import tempfile
 
 import neatq_jax._host_devices  # noqa: F401  (one host device per core, as neatq)
+from neatq_jax._xla_options import as_xla_flags, fast_compile_options
 
 # The tests compile hundreds of small programs and run each briefly, so XLA's
 # backend optimisation (LLVM -O3) costs more than it saves: the test process and
 # every `neatq` process a test starts (they inherit XLA_FLAGS) compile at level 0,
 # which about halves the suite's time. Level 0 can change float results in the last
 # bits, so every run a test compares with another is compiled at the same level.
-# XLA's newer fusion emitters compile a third slower on CPU, so they are off too.
+# XLA's newer fusion emitters compile a third slower on CPU, so they are off too
+# (where jaxlib still has the switch: see neatq_jax._xla_options).
 os.environ["XLA_FLAGS"] = (
-    f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0"
-    " --xla_cpu_use_fusion_emitters=false").strip()
+    f"{os.environ.get('XLA_FLAGS', '')} {as_xla_flags(fast_compile_options())}"
+).strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

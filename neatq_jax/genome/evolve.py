@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from neatq_jax._xla_options import fast_compile_options
 from neatq_jax.genome.innovation import InnovationRecord, init_record
 from neatq_jax.genome.layout import (
     Population,
@@ -108,8 +109,9 @@ def _assign_species(
 # programs are large: LLVM's optimisations would triple their compile time, and
 # XLA's CPU fusion emitters double it again, for nothing (the new generation is
 # the same bit for bit; tested in tests/genome).
-FAST_COMPILE = {"xla_backend_optimization_level": 0,
-                "xla_cpu_use_fusion_emitters": False}
+# (_xla_options.fast_compile_options leaves out the emitters' switch where jaxlib
+# no longer has it.)
+FAST_COMPILE = fast_compile_options()
 
 
 @partial(jax.jit, static_argnums=1, compiler_options=FAST_COMPILE)

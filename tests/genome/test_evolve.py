@@ -152,8 +152,10 @@ def test_fast_compile_of_init_and_tell_gives_the_same_generations():
     import chex
 
     module = importlib.import_module("neatq_jax.genome.evolve")
+    # XLA's defaults for the options FAST_COMPILE sets (the suite turns them off).
     defaults = {"xla_backend_optimization_level": 2,
-                "xla_cpu_use_fusion_emitters": True}  # the suite turns them off
+                "xla_cpu_use_fusion_emitters": True}
+    defaults = {name: defaults[name] for name in module.FAST_COMPILE}
     p = NeatParams(n_inputs=3, n_outputs=2, pop_size=24, n_max=10, c_max=20, s_max=8)
     key = jax.random.key_data(jax.random.key(0))
     born = init.lower(key, p)
