@@ -397,6 +397,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "train" and args.processes != 1:
             return _launch(args, argv)
+        distributed.follow_launcher()
         if distributed.initialize() and args.command != "train":
             raise C.ConfigError(f"{args.command}: only train runs as several "
                                 "processes")
@@ -419,8 +420,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as err:  # checkpoint.Interrupted is one, too
         _settle(managers)
-        print(f"neatq: {_one_line(err) or 'interrupted'}", file=sys.stderr,
-              flush=True)
+        if not distributed.secondary():  # process 0 speaks for the run
+            print(f"neatq: {_one_line(err) or 'interrupted'}", file=sys.stderr,
+                  flush=True)
         return getattr(err, "exit_code", 130)
 
 

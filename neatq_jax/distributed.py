@@ -26,6 +26,8 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
+import time
 from typing import Any
 
 import jax
@@ -36,6 +38,7 @@ from neatq_jax import config as C
 ENV_COORDINATOR = "NEATQ_COORDINATOR"
 ENV_PROCESSES = "NEATQ_NUM_PROCESSES"
 ENV_PROCESS_ID = "NEATQ_PROCESS_ID"
+ENV_LAUNCHER = "NEATQ_LAUNCHER_PID"  # set by launch_local: the launcher's pid
 MAX_PROCESSES = 256
 
 
@@ -70,6 +73,12 @@ def initialize() -> bool:
         return False
     coordinator, count, index = found
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    # jax 0.12 puts the caller's whole traceback into a program's locations, and
+    # two processes that reach one collective from different lines (process 0
+    # shares the config it wrote, the others wait for it) then hang in it for
+    # ever (seen on jax 0.12.1 with gloo; 0.10.2 and 0.11.2 do not). Only the
+    # innermost frame, the same line in this module on every process, is kept.
+    jax.config.update("jax_include_full_tracebacks_in_locations", False)
     jax.distributed.initialize(coordinator, count, index)
     return True
 
@@ -78,6 +87,13 @@ def shutdown() -> None:
     """Leave the run together: returns once every process has called it, so
     process 0 (which hosts the coordinator) exits only after the others left."""
     jax.distributed.shutdown()
+
+
+def secondary() -> bool:
+    """Whether the environment makes this process one of a run other than
+    process 0 (read without JAX, so also after a failed or finished run)."""
+    return os.environ.get(ENV_COORDINATOR) is not None and os.environ.get(
+        ENV_PROCESS_ID, "0").strip() not in ("", "0")
 
 
 def is_primary() -> bool:
@@ -164,7 +180,10 @@ def launch_local(argv: list[str], processes: int) -> int:
 
     Each process gets an equal share of this machine's cores as host devices
     (``NEATQ_HOST_DEVICES``). Process 0 prints as usual; the others are quiet. A
-    Ctrl-C reaches them all (one process group); this launcher waits for them.
+    Ctrl-C reaches them all (one process group); a SIGTERM sent to this launcher
+    goes on to process 0, whose stop request stops them all after the same step;
+    if the launcher dies, each process gets a SIGTERM (:func:`follow_launcher`).
+    This launcher waits for them.
     """
     cores = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                 else (os.cpu_count() or 1))
@@ -175,18 +194,48 @@ def launch_local(argv: list[str], processes: int) -> int:
 
     base["XLA_FLAGS"] = without_device_count(os.environ.get("XLA_FLAGS", ""))
     base.update({ENV_COORDINATOR: f"127.0.0.1:{_free_port()}",
-                 ENV_PROCESSES: str(processes),
+                 ENV_PROCESSES: str(processes), ENV_LAUNCHER: str(os.getpid()),
                  "NEATQ_HOST_DEVICES": str(max(1, cores // processes))})
-    procs = []
-    for index in range(processes):
-        env = {**base, ENV_PROCESS_ID: str(index)}
-        quiet = ["--quiet"] if index else []
-        out = None if index == 0 else subprocess.DEVNULL
-        procs.append(subprocess.Popen([sys.executable, "-m", "neatq_jax.cli", *argv,
-                                       *quiet], env=env, stdout=out))
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # the children handle it
+    procs: list[subprocess.Popen] = []
+
+    def forward(signum: int, frame: Any) -> None:
+        if not procs:  # nothing started yet
+            raise SystemExit(128 + signum)
+        procs[0].send_signal(signum)
+
+    previous = {signal.SIGINT: signal.signal(signal.SIGINT, signal.SIG_IGN),
+                signal.SIGTERM: signal.signal(signal.SIGTERM, forward)}
     try:
+        for index in range(processes):
+            env = {**base, ENV_PROCESS_ID: str(index)}
+            quiet = ["--quiet"] if index else []
+            out = None if index == 0 else subprocess.DEVNULL
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "neatq_jax.cli", *argv, *quiet], env=env,
+                stdout=out))
         codes = [p.wait() for p in procs]
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     return codes[0] or next((c for c in codes if c), 0)
+
+
+def follow_launcher(poll_s: float = 0.5) -> None:
+    """In a process that :func:`launch_local` started: send this process one
+    SIGTERM once the launcher is gone, so that a launcher killed outright
+    (SIGKILL, a closed job) does not leave the run training on without it. It
+    stops the run as any SIGTERM does: after the step, with a checkpoint.
+
+    A watching thread, not Linux's parent-death signal: with that, both processes
+    of a 2-process run died without saving when the launcher was killed (a second
+    SIGTERM aborts, so the signal seems to have come more than once)."""
+    launcher = os.environ.get(ENV_LAUNCHER)
+    if not launcher or ENV_PROCESS_ID not in os.environ:
+        return
+
+    def watch() -> None:
+        while os.getppid() == int(launcher):
+            time.sleep(poll_s)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="neatq-follow-launcher", daemon=True).start()

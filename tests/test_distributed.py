@@ -2,10 +2,13 @@
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import jax
 import pytest
 from _shared_runs import PENDULUM_GENERATIONS, RUNS, shared_run
 
@@ -67,6 +70,27 @@ def test_bad_distributed_settings_are_one_line_errors(monkeypatch, env, needle):
         distributed.settings()
 
 
+def test_a_multi_process_run_keeps_collectives_free_of_call_site_tracebacks(
+        monkeypatch):
+    # On jax 0.12 processes that reach one collective from different lines hung in
+    # it while the whole traceback went into the program's locations.
+    joined = []
+    monkeypatch.setenv("NEATQ_COORDINATOR", "localhost:1")
+    monkeypatch.setenv("NEATQ_NUM_PROCESSES", "2")
+    monkeypatch.setenv("NEATQ_PROCESS_ID", "1")
+    monkeypatch.setattr(jax.distributed, "initialize", lambda *a: joined.append(a))
+    before = (jax.config.jax_include_full_tracebacks_in_locations,
+              jax.config.jax_cpu_collectives_implementation)
+    try:
+        assert distributed.initialize()
+        assert joined == [("localhost:1", 2, 1)]
+        assert jax.config.jax_include_full_tracebacks_in_locations is False
+        assert jax.config.jax_cpu_collectives_implementation == "gloo"
+    finally:
+        jax.config.update("jax_include_full_tracebacks_in_locations", before[0])
+        jax.config.update("jax_cpu_collectives_implementation", before[1])
+
+
 @pytest.mark.parametrize("sets, needle", [
     # One group cannot be split over two processes (it was run by both, and the
     # gathered result held it twice: a traceback in NEAT's tell).
@@ -114,3 +138,57 @@ def test_two_processes_of_two_devices_each_play_two_groups_as_one_process(
     assert [p.returncode for p in procs] == [0, 0], errors
     got, want = _records(out)[1], _records(one)[1]
     assert got == want[:1]
+
+
+def _children(pid: int) -> list[int]:
+    """Live processes whose parent is ``pid`` (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return True
+    return state == "Z"  # exited; its new parent has not reaped it yet
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
+def test_a_stopped_launcher_stops_every_process_with_a_checkpoint(tmp_path, signum):
+    """SIGTERM to `neatq train --processes 2` goes on to the run (before, the
+    launcher died and its two processes trained on, headless); a launcher killed
+    outright takes them down too, each after its step, with a checkpoint."""
+    out = tmp_path / "run"
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "neatq_jax.cli", "train", *PENDULUM, "--set",
+         "neatq.generations=100000", "--out", str(out), "--processes", "2",
+         "--no-report", "--quiet"], stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "NEATQ_HOST_DEVICES": "2"})
+    try:
+        deadline = time.monotonic() + 240
+        while not any((out / "checkpoints").glob("[0-9]*")):
+            assert launcher.poll() is None and time.monotonic() < deadline
+            time.sleep(0.2)
+        workers = _children(launcher.pid)
+        assert len(workers) == 2
+        launcher.send_signal(signum)
+        deadline = time.monotonic() + 120
+        while not all(_gone(pid) for pid in workers):
+            assert time.monotonic() < deadline, "the run's processes live on"
+            time.sleep(0.2)
+        stderr = launcher.communicate(timeout=60)[1]
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    stops = [line for line in stderr.splitlines() if "stopped by SIGTERM" in line]
+    assert len(stops) == 1 and "checkpoint saved" in stops[0], stderr  # process 0's
+    assert launcher.returncode == (143 if signum == signal.SIGTERM else -9)

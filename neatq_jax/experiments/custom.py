@@ -163,8 +163,14 @@ def _load_user(spec: str) -> Any:
     try:
         module = importlib.import_module(module_name)
     except Exception as err:  # a user's module may fail in any way
+        where = ""  # where a missing module of the spec itself was looked for
+        missing = getattr(err, "name", None) if isinstance(
+            err, ModuleNotFoundError) else None
+        if missing and f"{module_name}.".startswith(f"{missing}."):
+            where = ("; it is looked up in the installed packages and the current "
+                     f"directory, {os.getcwd()}")
         raise C.ConfigError(f"task: cannot import {module_name!r} "
-                            f"({type(err).__name__}: {err})") from None
+                            f"({type(err).__name__}: {err}){where}") from None
     obj = getattr(module, attr, None)
     if obj is None:
         raise C.ConfigError(f"task: module {module_name!r} has no {attr!r}")

@@ -26,7 +26,9 @@ def _config(tmp_path: Path, text: str) -> str:
 BAD_TASKS = [
     ("unknown gymnax", 'task = "gymnax:CartPol-v1"', "did you mean 'CartPole-v1'"),
     ("no module", 'task = "no_such_pkg.mod:task"',
-     "cannot import 'no_such_pkg.mod' (ModuleNotFoundError"),
+     "cannot import 'no_such_pkg.mod' (ModuleNotFoundError: No module named "
+     "'no_such_pkg'); it is looked up in the installed packages and the current "
+     "directory, "),
     ("no attribute", 'task = "_tasks:Nothing"', "module '_tasks' has no 'Nothing'"),
     ("not a task", 'task = "_tasks:State"', "it lacks default_params, reset_env, "
      "step_env, num_actions"),
