@@ -73,11 +73,11 @@ def initialize() -> bool:
         return False
     coordinator, count, index = found
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    # jax 0.12 puts the caller's whole traceback into a program's locations, and
+    # With the caller's whole traceback in a program's locations (jax's default),
     # two processes that reach one collective from different lines (process 0
-    # shares the config it wrote, the others wait for it) then hang in it for
-    # ever (seen on jax 0.12.1 with gloo; 0.10.2 and 0.11.2 do not). Only the
-    # innermost frame, the same line in this module on every process, is kept.
+    # shares the config it wrote, the others wait for it) hang in it for ever on
+    # jax 0.12.1 with gloo (0.10.2 and 0.11.2 do not). Only the innermost frame,
+    # the same line of this module on every process, is kept.
     jax.config.update("jax_include_full_tracebacks_in_locations", False)
     jax.distributed.initialize(coordinator, count, index)
     return True
