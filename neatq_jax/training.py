@@ -33,9 +33,9 @@ from typing import Any, Protocol
 import jax
 import numpy as np
 
+from neatq_jax import __version__, distributed
 from neatq_jax import config as C
-from neatq_jax import distributed
-from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted
+from neatq_jax.checkpoint import Checkpointer, GracefulStop, Interrupted, warn
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir
 
@@ -228,11 +228,26 @@ def _begin(ckpt: Checkpointer, clock: Clock, program: Program, state: Any, *,
         clock.prior_compile = restored.metadata["extra"].get("compile_time_s", 0.0)
         progress.message(f"neatq: resuming from checkpoint {restored.step} "
                          f"({program.describe(restored.step, restored.state)})")
+        _warn_other_jax(restored.metadata.get("jax_version"))
         step, state = restored.step, restored.state
     if distributed.multi():
         step = int(distributed.broadcast(np.int32(step)))
         state = distributed.broadcast_like(state, template)
     return step, state
+
+
+def _warn_other_jax(saved: str | None) -> None:
+    """One warning line if the checkpoint was saved by another jax release."""
+    if saved is not None and saved != jax.__version__:
+        warn(f"the checkpoint was saved with jax {saved} and this is jax "
+             f"{jax.__version__}: the resumed run will not be bit-identical to one "
+             "that ran through (XLA's rounding changes between releases)")
+
+
+def versions() -> dict[str, str]:
+    """The releases a run was made with (summary.json's ``versions``)."""
+    return {"neatq_jax": __version__, "jax": jax.__version__,
+            "jaxlib": jax.lib.__version__}
 
 
 def _more(program: Program, step: int, state: Any) -> bool:
@@ -295,7 +310,7 @@ def train(program: Program, cfg: C.Config, run: RunDir, progress: Progress, *,
     progress.message(f"neatq: trained {program.describe(step, state)}; evaluating "
                      "the result and writing the run's files")
     summary = program.finish(state, step, timing)
-    summary = {**summary, **timing,
+    summary = {**summary, **timing, "versions": versions(),
                "wall_time_fields": list(program.wall_time_fields)}
     run.write_json("summary.json", summary)
     for hook in hooks:

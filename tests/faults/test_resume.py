@@ -2,9 +2,11 @@
 damaged metrics.jsonl falls back to the newest checkpoint that matches it, in
 one warning line; what cannot be resumed is one line, with nothing changed."""
 
+import json
 import subprocess
 import sys
 
+import jax
 import pytest
 
 from faults._common import (
@@ -140,3 +142,26 @@ def test_default_run_directories_never_collide(tmp_path, capfd, monkeypatch):
 
 def test_an_empty_out_is_refused(capfd):
     assert_one_line(neatq(capfd, "train", SMOKE_XOR, "--out", ""), "--out: empty")
+
+
+def test_a_resume_under_another_jax_release_says_so(tmp_path, capfd, xor_run):
+    """Bit-identical resumes hold within one jax release: a checkpoint another
+    release saved resumes with one warning line; summary.json names the releases."""
+    run = copy_run(xor_run, tmp_path / "run")
+    for step in checkpoint_steps(run):
+        path = run / "checkpoints" / str(step) / "meta" / "metadata"
+        meta = json.loads(path.read_text())
+        path.write_text(json.dumps({**meta, "jax_version": "0.9.0"}))
+    result = neatq(capfd, "train", "--resume", run, "--quiet")
+    assert_clean(result)
+    assert result.err.splitlines() == [
+        f"neatq: warning: the checkpoint was saved with jax 0.9.0 and this is jax "
+        f"{jax.__version__}: the resumed run will not be bit-identical to one that "
+        "ran through (XLA's rounding changes between releases)"], result.err
+    versions = json.loads((run / "summary.json").read_text())["versions"]
+    assert versions["jax"] == jax.__version__
+    assert versions["jaxlib"] == jax.lib.__version__ and versions["neatq_jax"]
+    quiet = neatq(capfd, "train", "--resume", copy_run(xor_run, tmp_path / "same"),
+                  "--quiet")
+    assert_clean(quiet)
+    assert "jax" not in quiet.err, quiet.err
