@@ -140,25 +140,25 @@ def test_two_processes_of_two_devices_each_play_two_groups_as_one_process(
     assert got == want[:1]
 
 
+def _stat(pid: int | str) -> list[str] | None:
+    """Fields of /proc/PID/stat after the command name (state, ppid, ...), or
+    None if the process is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
 def _children(pid: int) -> list[int]:
     """Live processes whose parent is ``pid`` (Linux /proc)."""
-    found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:  # gone meanwhile
-            continue
-        if int(fields[1]) == pid and fields[0] != "Z":
-            found.append(int(stat.parent.name))
-    return found
+    stats = {int(d.name): _stat(d.name) for d in Path("/proc").glob("[0-9]*")}
+    return [child for child, fields in stats.items()
+            if fields and int(fields[1]) == pid and fields[0] != "Z"]
 
 
 def _gone(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return True
-    return state == "Z"  # exited; its new parent has not reaped it yet
+    fields = _stat(pid)
+    return fields is None or fields[0] == "Z"  # Z: exited, not yet reaped
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -167,7 +167,7 @@ def test_a_stopped_launcher_stops_every_process_with_a_checkpoint(tmp_path, sign
     """SIGTERM to `neatq train --processes 2` goes on to the run (before, the
     launcher died and its two processes trained on, headless); a launcher killed
     outright takes them down too, each after its step, with a checkpoint."""
-    out = tmp_path / "run"
+    out, workers = tmp_path / "run", []
     launcher = subprocess.Popen(
         [sys.executable, "-m", "neatq_jax.cli", "train", *PENDULUM, "--set",
          "neatq.generations=100000", "--out", str(out), "--processes", "2",
@@ -186,9 +186,12 @@ def test_a_stopped_launcher_stops_every_process_with_a_checkpoint(tmp_path, sign
             assert time.monotonic() < deadline, "the run's processes live on"
             time.sleep(0.2)
         stderr = launcher.communicate(timeout=60)[1]
-    finally:
+    finally:  # on a failure, leave no process of the run behind
         if launcher.poll() is None:
             launcher.kill()
+        for pid in workers:
+            if not _gone(pid):
+                os.kill(pid, signal.SIGKILL)
     stops = [line for line in stderr.splitlines() if "stopped by SIGTERM" in line]
     assert len(stops) == 1 and "checkpoint saved" in stops[0], stderr  # process 0's
     assert launcher.returncode == (143 if signum == signal.SIGTERM else -9)

@@ -164,8 +164,7 @@ def _load_user(spec: str) -> Any:
         module = importlib.import_module(module_name)
     except Exception as err:  # a user's module may fail in any way
         where = ""  # where a missing module of the spec itself was looked for
-        missing = getattr(err, "name", None) if isinstance(
-            err, ModuleNotFoundError) else None
+        missing = err.name if isinstance(err, ModuleNotFoundError) else None
         if missing and f"{module_name}.".startswith(f"{missing}."):
             where = ("; it is looked up in the installed packages and the current "
                      f"directory, {os.getcwd()}")
