@@ -284,6 +284,19 @@ class RunDir:
         digest.update(line)
         self._metrics = (lines + 1, nbytes + len(line), digest)
 
+    def metrics_records(self) -> list[dict[str, Any]]:
+        """The records of ``metrics.jsonl``; a line that is not a JSON object is
+        left out (the summary's diagnostics should not fail a finished run)."""
+        records = []
+        for line in self._read_metrics().splitlines():
+            try:
+                record = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(record, dict):
+                records.append(record)
+        return records
+
     def metrics_position(self) -> tuple[int, int]:
         """(lines, bytes) of ``metrics.jsonl`` as this run wrote it; a checkpoint
         records them."""

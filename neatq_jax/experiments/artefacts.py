@@ -271,6 +271,7 @@ def finish_neatq(program: Any, state: dict[str, Any], steps: int,
         "pop_size": program.neat.pop_size,
         **totals,
         "lane_utilisation": totals["env_steps"] / max(totals["lane_steps"], 1),
+        "capacity": G.capacity_summary(run.metrics_records(), program.neat),
     }
     score = None if solved else float(record["score"])
     if not solved and not np.isfinite(record["score"]):  # stopped before gen 1

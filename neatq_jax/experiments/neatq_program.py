@@ -577,7 +577,7 @@ def _tell_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
     """The NEAT metrics of a ``metrics.jsonl`` line (none in a solving generation)."""
     keep = ("species", "threshold", "mean_hidden_nodes", "mean_enabled_connections",
             "best_hidden_nodes", "best_enabled_connections", "skipped_add_node",
-            "skipped_add_connection", "nonfinite_fitness")
+            "skipped_add_connection", "species_overflow", "nonfinite_fitness")
     return {k: metrics[k].item() for k in keep if k in metrics}
 
 

@@ -89,8 +89,8 @@ def _generation_record(gen: int, metrics: dict[str, Any], n_solved: int) -> dict
     keep = (
         "best_fitness", "mean_fitness", "species", "threshold", "mean_hidden_nodes",
         "mean_enabled_connections", "skipped_add_node", "skipped_add_connection",
-        "added_nodes", "added_connections", "species_founded", "stagnant_species",
-        "refocus", "nonfinite_fitness",
+        "added_nodes", "added_connections", "species_founded", "species_overflow",
+        "stagnant_species", "refocus", "nonfinite_fitness",
     )  # fmt: skip
     return {
         "generation": gen,
@@ -198,6 +198,7 @@ class XorProgram(training.SolvingGenerations):
             "enabled_connections": int(G.num_enabled(genome)),
             "fitness": fitness,
             "outputs": [float(o) for o in outputs[0]],
+            "capacity": G.capacity_summary(self.run.metrics_records(), self.p),
         }
 
 

@@ -5,9 +5,12 @@ the relaxation forward pass and `evolve` for the public entry points.
 """
 
 from neatq_jax.genome.evolve import (
+    CAPACITY_LIMITS,
     EvolveResult,
     NeatState,
     ask,
+    capacity_note,
+    capacity_summary,
     evolve,
     init,
     species_sizes,
@@ -45,6 +48,7 @@ from neatq_jax.genome.params import NeatParams
 from neatq_jax.genome.speciation import GeneSet, distance
 
 __all__ = [
+    "CAPACITY_LIMITS",
     "INNOV_UNUSED",
     "KIND_BIAS",
     "KIND_HIDDEN",
@@ -61,6 +65,8 @@ __all__ = [
     "Population",
     "activate",
     "ask",
+    "capacity_note",
+    "capacity_summary",
     "dense_weights",
     "distance",
     "evolve",

@@ -33,7 +33,7 @@ Metrics returned by `tell` (jax scalars), about the evaluated generation:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -269,6 +269,45 @@ def species_sizes(state: NeatState) -> tuple[list[int], list[int]]:
     counts = np.bincount(of, minlength=ident.shape[0])
     live = np.flatnonzero(counts)
     return ident[live].tolist(), counts[live].tolist()
+
+
+# Where the fixed-size padding changes NEAT (a listing without bounds would not):
+# each metric of `tell` that counts it, and the NeatParams size that bounds it.
+CAPACITY_LIMITS = {"species_overflow": "s_max", "skipped_add_node": "n_max",
+                   "skipped_add_connection": "c_max"}
+
+
+def capacity_summary(records: Iterable[dict[str, Any]], params: NeatParams
+                     ) -> dict[str, dict[str, int]]:
+    """How often the padded sizes bound a run, from its per-generation metrics.
+
+    For each metric of :data:`CAPACITY_LIMITS`: the size (``limit``), the
+    generations in which it bound (``generations``) and the total ``count``
+    (genomes forced into the closest species, or structural mutations skipped).
+    Records without the metric (a solving generation, older runs) count as 0.
+    """
+    out = {}
+    for metric, size in CAPACITY_LIMITS.items():
+        counts = [int(r.get(metric) or 0) for r in records]
+        out[metric] = {"limit": int(getattr(params, size)),
+                       "generations": sum(c > 0 for c in counts), "count": sum(counts)}
+    return out
+
+
+def capacity_note(capacity: dict[str, dict[str, int]]) -> str | None:
+    """One line naming each padded size that bound a run (see
+    :func:`capacity_summary`), or None when none did."""
+    effect = {"species_overflow": "genomes joined the closest species instead of "
+                                  "founding one",
+              "skipped_add_node": "add-node mutations skipped",
+              "skipped_add_connection": "add-connection mutations skipped"}
+    parts = [f"neat.{CAPACITY_LIMITS[m]} = {c['limit']} in {c['generations']} "
+             f"generations ({c['count']} {effect[m]})"
+             for m, c in capacity.items() if c["count"]]
+    if not parts:
+        return None
+    return ("note: the padded sizes bound this run (larger ones would give another "
+            "run): " + "; ".join(parts))
 
 
 class EvolveResult(NamedTuple):

@@ -42,6 +42,16 @@ def m(label: str, *path: str, thesis: str | None = None) -> Metric:
     return Metric(label, tuple(path), thesis)
 
 
+# How often the padded sizes bound the run (docs/model.md §3); "–" for runs
+# from before it was recorded.
+CAPACITY = [
+    m("species slots full: genomes put in the closest species", "capacity",
+      "species_overflow", "count"),
+    m("genomes full: add-node mutations skipped", "capacity", "skipped_add_node",
+      "count"),
+    m("genomes full: add-connection mutations skipped", "capacity",
+      "skipped_add_connection", "count"),
+]
 NEATQ_RUN = [
     m("solved", "solved"), m("success test", "success_test"),
     m("generation solved", "generation_solved", thesis="generation_solved"),
@@ -50,7 +60,7 @@ NEATQ_RUN = [
     m("hidden nodes", "hidden_nodes", thesis="hidden_nodes"),
     m("enabled connections", "enabled_connections", thesis="enabled_connections"),
     m("wall time [s] (thesis: MATLAB)", "wall_time_s", thesis="matlab_time_s"),
-    m("compile time [s]", "compile_time_s"),
+    m("compile time [s]", "compile_time_s"), *CAPACITY,
 ]
 WALKER_EPISODE = [
     m("heel strikes", "heel_strikes", thesis="heel_strikes"),
@@ -93,6 +103,7 @@ XOR_RUN = [
     m("evaluations", "evaluations"), m("hidden nodes", "hidden_nodes"),
     m("enabled connections", "enabled_connections"), m("fitness (max 16)", "fitness"),
     m("outputs on 00, 01, 10, 11", "outputs"), m("wall time [s]", "wall_time_s"),
+    *CAPACITY,
 ]
 TABULAR_RUN = [
     m("episodes per learner", "episodes_per_learner"), m("learners", "learners"),

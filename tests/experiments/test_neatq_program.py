@@ -402,3 +402,17 @@ def test_the_example_user_task_trains_resumes_and_evaluates(tmp_path, capsys,
     err = capsys.readouterr().err
     assert "warning: every learning episode of generation 1" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_a_neatq_run_counts_where_the_padded_sizes_bound(tmp_path_factory):
+    """Every NEAT generation of a NEAT+Q run records the genomes forced into the
+    closest species, and the summary totals them beside the config's sizes."""
+    run = shared_run(tmp_path_factory, "pendulum")
+    records = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert all("species_overflow" in r for r in records if not r["solved"])
+    summary = json.loads((run / "summary.json").read_text())
+    cfg = experiments.load(str(run / "config.toml"), [], None)[0]
+    sizes = {m: cfg["neat"][size] for m, size in G.CAPACITY_LIMITS.items()}
+    assert {m: c["limit"] for m, c in summary["capacity"].items()} == sizes
+    assert summary["capacity"]["species_overflow"]["count"] == sum(
+        r.get("species_overflow", 0) for r in records)

@@ -11,6 +11,8 @@ from neatq_jax.genome import (
     NeatParams,
     NeatState,
     ask,
+    capacity_note,
+    capacity_summary,
     evolve,
     init,
     tell,
@@ -172,3 +174,20 @@ def test_fast_compile_of_init_and_tell_gives_the_same_generations():
         b, _ = full(state, fit, key)
         chex.assert_trees_all_equal(a, b)
         state = a
+
+
+def test_capacity_summary_and_note():
+    """Totals and bound generations per padded size; a note only for those bound."""
+    records = [{"species_overflow": 3, "skipped_add_node": 0},
+               {"species_overflow": 0, "skipped_add_node": 0},
+               {"species_overflow": 5, "skipped_add_connection": 2}, {}]
+    capacity = capacity_summary(records, SMALL)
+    assert capacity == {
+        "species_overflow": {"limit": 8, "generations": 2, "count": 8},
+        "skipped_add_node": {"limit": 8, "generations": 0, "count": 0},
+        "skipped_add_connection": {"limit": 16, "generations": 1, "count": 2}}
+    note = capacity_note(capacity)
+    assert "neat.s_max = 8 in 2 generations (8 genomes" in note
+    assert "neat.c_max = 16 in 1 generations (2 add-connection" in note
+    assert "n_max" not in note and "\n" not in note
+    assert capacity_note(capacity_summary(records[1:2], SMALL)) is None
