@@ -302,7 +302,7 @@ def capacity_note(capacity: dict[str, dict[str, int]]) -> str | None:
               "skipped_add_node": "add-node mutations skipped",
               "skipped_add_connection": "add-connection mutations skipped"}
     parts = [f"neat.{CAPACITY_LIMITS[m]} = {c['limit']} in {c['generations']} "
-             f"generations ({c['count']} {effect[m]})"
+             f"generation{'s' * (c['generations'] != 1)} ({c['count']} {effect[m]})"
              for m, c in capacity.items() if c["count"]]
     if not parts:
         return None

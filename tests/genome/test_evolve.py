@@ -188,6 +188,6 @@ def test_capacity_summary_and_note():
         "skipped_add_connection": {"limit": 16, "generations": 1, "count": 2}}
     note = capacity_note(capacity)
     assert "neat.s_max = 8 in 2 generations (8 genomes" in note
-    assert "neat.c_max = 16 in 1 generations (2 add-connection" in note
+    assert "neat.c_max = 16 in 1 generation (2 add-connection" in note
     assert "n_max" not in note and "\n" not in note
     assert capacity_note(capacity_summary(records[1:2], SMALL)) is None
