@@ -402,9 +402,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "train" and args.processes != 1:
             return _launch(args, argv)
         distributed.follow_launcher()
-        if distributed.initialize() and args.command != "train":
-            raise C.ConfigError(f"{args.command}: only train runs as several "
-                                "processes")
+        if distributed.initialize():
+            if args.command != "train":
+                raise C.ConfigError(f"{args.command}: only train runs as several "
+                                    "processes")
+            distributed.native_stdout_to_stderr()
         if args.command == "train":
             return _train(args)
         if args.command == "evaluate":

@@ -22,6 +22,7 @@ On a CPU the collectives are gloo's (``jax_cpu_collectives_implementation``).
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -40,6 +41,8 @@ ENV_PROCESSES = "NEATQ_NUM_PROCESSES"
 ENV_PROCESS_ID = "NEATQ_PROCESS_ID"
 ENV_LAUNCHER = "NEATQ_LAUNCHER_PID"  # set by launch_local: the launcher's pid
 MAX_PROCESSES = 256
+# What gloo prints on stdout (file descriptor 1) as it connects, once per process.
+_GLOO_CONNECTED = re.compile(rb"\[Gloo\] Rank \d+ is connected to \d+ peer ranks")
 
 
 def settings() -> tuple[str, int, int] | None:
@@ -81,6 +84,35 @@ def initialize() -> bool:
     jax.config.update("jax_include_full_tracebacks_in_locations", False)
     jax.distributed.initialize(coordinator, count, index)
     return True
+
+
+def native_stdout_to_stderr() -> None:
+    """Keep what native libraries print off this process's stdout, which holds
+    ``neatq train``'s one JSON line.
+
+    gloo prints "[Gloo] Rank N is connected to M peer ranks ..." on file
+    descriptor 1 as it connects. Python's ``sys.stdout`` moves to a duplicate of
+    the original stdout, and descriptor 1 becomes a pipe whose lines go on to
+    stderr, gloo's connection lines left out. Call once, before the first
+    collective.
+    """
+    sys.stdout.flush()
+    original = os.dup(1)
+    read_end, write_end = os.pipe()
+    os.dup2(write_end, 1)
+    os.close(write_end)
+    sys.stdout = os.fdopen(original, "w", buffering=1, encoding=sys.stdout.encoding,
+                           errors=sys.stdout.errors)
+    threading.Thread(target=_native_lines_to_stderr, args=(read_end,),
+                     daemon=True).start()
+
+
+def _native_lines_to_stderr(fd: int) -> None:
+    """Copy the lines of pipe ``fd`` to stderr, except gloo's connection lines."""
+    with os.fdopen(fd, "rb") as pipe:
+        for line in pipe:
+            if not _GLOO_CONNECTED.match(line):
+                os.write(2, line)
 
 
 def shutdown() -> None:

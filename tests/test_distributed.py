@@ -44,8 +44,13 @@ def _records(run: Path) -> tuple[dict, list[dict]]:
 def test_two_processes_and_their_resume_equal_one_process(tmp_path_factory):
     one = shared_run(tmp_path_factory, "pendulum")  # one process
     two = tmp_path_factory.mktemp("distributed") / "two"
-    _train(*PENDULUM, "--set", "neatq.generations=1", "--out", str(two),
-           "--processes", "2")
+    done = _train(*PENDULUM, "--set", "neatq.generations=1", "--out", str(two),
+                  "--processes", "2")
+    # stdout holds the summary's JSON line alone: gloo's "[Gloo] Rank 0 is
+    # connected ..." line, which it prints there as it connects, is kept off.
+    assert len(done.stdout.splitlines()) == 1, done.stdout
+    assert json.loads(done.stdout)["generations_run"] == 1
+    assert "[Gloo]" not in done.stderr
     # Resumed, still as two processes: only process 0 has the run directory.
     _train("--resume", str(two), "--force", "--set", f"neatq.generations={GENS}",
            "--processes", "2")
@@ -195,3 +200,23 @@ def test_a_stopped_launcher_stops_every_process_with_a_checkpoint(tmp_path, sign
     stops = [line for line in stderr.splitlines() if "stopped by SIGTERM" in line]
     assert len(stops) == 1 and "checkpoint saved" in stops[0], stderr  # process 0's
     assert launcher.returncode == (143 if signum == signal.SIGTERM else -9)
+
+
+def test_native_stdout_goes_to_stderr_without_gloo_connection_lines():
+    # gloo prints its connection line on file descriptor 1, where `neatq train`
+    # prints its JSON line; Python's own prints must stay on stdout.
+    script = "\n".join([
+        "import os, sys, threading",
+        "from neatq_jax import distributed",
+        "distributed.native_stdout_to_stderr()",
+        "os.write(1, b'[Gloo] Rank 0 is connected to 1 peer ranks. Expected number "
+        "of connected peer ranks is : 1\\nfrom native code\\n')",
+        "print('from python')",
+        "os.dup2(sys.stdout.fileno(), 1)  # closes the pipe: its reader ends",
+        "[t.join() for t in threading.enumerate() if t.daemon]",
+    ])
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "from python\n"
+    assert "from native code\n" in done.stderr and "[Gloo]" not in done.stderr
