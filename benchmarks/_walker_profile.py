@@ -82,7 +82,7 @@ def phase_loops(s: E.Setup, carry0: E.Carry, steps: int) -> dict[str, Any]:
         return c._replace(lanes=lanes._replace(env=env, obs=obs), k=c.k + 1)
 
     def forward(s: E.Setup, c: E.Carry) -> E.Carry:
-        fwd, _, q = E._forward(s, c.lanes)
+        fwd, _, q, _ = E._forward(s, c.lanes)
         # Fold the outputs back in so the pass is not optimised away.
         obs = c.lanes.obs + 1e-9 * jnp.sum(q, -1, keepdims=True)
         return c._replace(lanes=c.lanes._replace(obs=obs), k=c.k + 1)
@@ -93,7 +93,7 @@ def phase_loops(s: E.Setup, carry0: E.Carry, steps: int) -> dict[str, Any]:
         lanes, _ = E._learn(s, lanes, c.indiv, q)
         return c._replace(lanes=lanes, k=c.k + 1)
 
-    fwd0, y0, q0 = E._forward(s, carry0.lanes)  # one fixed forward pass for act
+    fwd0, y0, q0, _ = E._forward(s, carry0.lanes)  # one fixed forward pass for act
 
     def act(s: E.Setup, c: E.Carry) -> E.Carry:
         lanes, _ = E._act(s, c.lanes, fwd0, y0, q0, jnp.ones((s.n_lanes,), bool),

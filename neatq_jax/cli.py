@@ -34,7 +34,6 @@ import jax
 from neatq_jax import checkpoint, distributed, resources, runlock, training
 from neatq_jax import config as C
 from neatq_jax.checkpoint import Interrupted, RememberedInterrupt
-from neatq_jax.genome.evolve import capacity_note
 from neatq_jax.progress import Progress
 from neatq_jax.rundir import RunDir, claim_default, dumps, file_target, write_atomic
 
@@ -318,8 +317,9 @@ def _finish(summary: dict, run: RunDir, progress: Progress) -> int:
     """Print the summary's headline numbers as one JSON line."""
     headline = {k: v for k, v in summary.items() if not isinstance(v, dict | list)}
     print(dumps(headline))
-    note = capacity_note(summary["capacity"]) if "capacity" in summary else None
-    if note:
+    from neatq_jax.experiments.artefacts import summary_notes  # JAX-heavy import
+
+    for note in summary_notes(summary):
         progress.message(f"neatq: {note}")
     progress.message(f"neatq: wrote {run.file('summary.json')}")
     return 0

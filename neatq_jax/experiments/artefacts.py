@@ -253,11 +253,26 @@ def perturbed(genome: G.Genome, program: Any, stats: Any, episodes: int,
             "start_noise": list(getattr(starts, "start_noise", ()))}
 
 
+def summary_notes(summary: dict[str, Any]) -> list[str]:
+    """One-line notes on what a finished run's summary shows and a user should
+    know: padded sizes that bound it, and networks that never settled."""
+    notes = []
+    if "capacity" in summary and (note := G.capacity_note(summary["capacity"])):
+        notes.append(note)
+    if capped := summary.get("capped_relaxations"):
+        notes.append(f"note: {capped} forward passes ran the relaxation's whole cap "
+                     "(neat.iters_per_connection × genes sweeps): networks that do "
+                     "not settle, which slow their whole selection group "
+                     "(metrics.jsonl capped_relaxations; README, Known gaps)")
+    return notes
+
+
 def finish_neatq(program: Any, state: dict[str, Any], steps: int,
                  timing: dict[str, float]) -> dict[str, Any]:
     """Write ``solution.json``, the episode CSVs; return the run's summary."""
     run, scoring = program.run, program.setup.scoring
     totals = {k: int(v) for k, v in state["totals"].items()}
+    records = run.metrics_records()
     sol = state["solution"]
     solved = bool(sol["generation"])
     record = sol if solved else state["best"]
@@ -271,7 +286,9 @@ def finish_neatq(program: Any, state: dict[str, Any], steps: int,
         "pop_size": program.neat.pop_size,
         **totals,
         "lane_utilisation": totals["env_steps"] / max(totals["lane_steps"], 1),
-        "capacity": G.capacity_summary(run.metrics_records(), program.neat),
+        "capacity": G.capacity_summary(records, program.neat),
+        "capped_relaxations": sum(int(r.get("capped_relaxations") or 0)
+                                  for r in records),
     }
     score = None if solved else float(record["score"])
     if not solved and not np.isfinite(record["score"]):  # stopped before gen 1

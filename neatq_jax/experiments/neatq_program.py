@@ -468,6 +468,7 @@ class NeatQProgram(training.SolvingGenerations):
             "longest_episode_steps": int(c.longest),
             "best_episode_return": _finite_or_none(float(c.best_return)),
             "progress": float(c.progress),
+            "capped_relaxations": int(c.capped),
             "online_success": bool(res.solution.found),
             "species_ids": ids,
             "species_sizes": sizes,

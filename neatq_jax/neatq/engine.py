@@ -73,6 +73,7 @@ class Counts(NamedTuple):
     longest: jax.Array  # int32 steps of the longest finished episode
     best_return: jax.Array  # float32 best return of a finished episode
     progress: jax.Array  # float32 best ``task.progress`` at an episode's end
+    capped: jax.Array  # int32 forward passes that ran the relaxation's whole cap
 
 
 class Solution(NamedTuple):
@@ -160,17 +161,21 @@ def forward_net(w: jax.Array, kind: jax.Array, obs: jax.Array, iters: jax.Array,
     return net.relax(w, kind, obs, iters, neat.no_change_threshold)[0]
 
 
-def _forward(s: Setup, lanes: Lanes) -> tuple[Forward, jax.Array, jax.Array]:
+def _forward(s: Setup, lanes: Lanes
+             ) -> tuple[Forward, jax.Array, jax.Array, jax.Array]:
     """Relax every lane's network: returns the forward pass, the raw action
-    outputs ``[L, A]`` and Q = c · outputs."""
+    outputs ``[L, A]``, Q = c · outputs and how many lanes mid-episode ran the
+    relaxation's whole cap (int32: networks that did not settle)."""
     safe = jnp.maximum(lanes.ind, 0)
     obs = observe.scale(lanes.obs, s.scaling, s.obs_stats)
-    y = jax.vmap(lambda w, i, o: forward_net(w, s.kinds[i], o, s.iters[i], s.neat))(
-        lanes.w, safe, obs
-    )
+    y, sweeps = jax.vmap(lambda w, i, o: net.relax(
+        w, s.kinds[i], o, s.iters[i], s.neat.no_change_threshold))(lanes.w, safe, obs)
+    cap = s.iters[safe]
     out0 = s.neat.n_inputs + 1
     y_out = y[:, out0 : out0 + s.spec.num_actions]
-    return Forward(obs, y), y_out, q_values(y_out, s.cfg)
+    capped = (lanes.ind >= 0) & ~lanes.ended & (cap > 0) & (sweeps >= cap)
+    return Forward(obs, y), y_out, q_values(y_out, s.cfg), jnp.sum(capped,
+                                                                    dtype=jnp.int32)
 
 
 def q_values(y_out: jax.Array, cfg: EngineConfig) -> jax.Array:
@@ -336,7 +341,7 @@ def _step(s: Setup, carry: Carry) -> Carry:
     """One loop step of every lane (module docstring)."""
     lanes, indiv, k = carry.lanes, carry.indiv, carry.k
     noise = _noise(s, carry)
-    fwd, y_out, q = _forward(s, lanes)
+    fwd, y_out, q, capped = _forward(s, lanes)
     obs_sums = carry.obs_sums
     if s.scaling.mode == "running":
         obs_sums = observe.accumulate(obs_sums, lanes.obs, (lanes.ind >= 0)
@@ -360,6 +365,7 @@ def _step(s: Setup, carry: Carry) -> Carry:
     counts = counts._replace(
         env_steps=counts.env_steps + jnp.sum(st.acting, dtype=jnp.int32),
         lane_steps=counts.lane_steps + s.n_lanes,
+        capped=counts.capped + capped,
     )
     return Carry(lanes, indiv, started, k + 1, counts, solution, noise, obs_sums)
 
@@ -384,7 +390,7 @@ def _init_carry(s: Setup, w_all: jax.Array, k_first: jax.Array) -> Carry:
     lanes, indiv, started = start_lanes(lanes, indiv, first, obs0, env0, s.masks)
     zero = jnp.int32(0)
     counts = Counts(zero, zero, zero, zero, zero, jnp.float32(-jnp.inf),
-                    jnp.float32(0.0))
+                    jnp.float32(0.0), zero)
     solution = Solution(jnp.bool_(False), jnp.int32(selection.UNSET),
                         jnp.zeros((n_nodes, n_nodes), jnp.float32), jnp.float32(0.0),
                         zero, jnp.zeros(trace_shape, jnp.float32))
@@ -531,7 +537,7 @@ def merge_groups(res: GenerationResult, fitness: str = "clip") -> GenerationResu
         env_steps=jnp.sum(c.env_steps), lane_steps=jnp.sum(c.lane_steps),
         episodes=jnp.sum(c.episodes), nan_episodes=jnp.sum(c.nan_episodes),
         longest=jnp.max(c.longest), best_return=jnp.max(c.best_return),
-        progress=jnp.max(c.progress),
+        progress=jnp.max(c.progress), capped=jnp.sum(c.capped),
     )
     sums = jax.tree.map(lambda x: jnp.sum(x, 0), res.obs_sums)
     score, episodes = flat(res.score), flat(res.episodes)

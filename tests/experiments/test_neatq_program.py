@@ -416,3 +416,17 @@ def test_a_neatq_run_counts_where_the_padded_sizes_bound(tmp_path_factory):
     assert {m: c["limit"] for m, c in summary["capacity"].items()} == sizes
     assert summary["capacity"]["species_overflow"]["count"] == sum(
         r.get("species_overflow", 0) for r in records)
+    assert summary["capped_relaxations"] == sum(r["capped_relaxations"]
+                                                for r in records)
+
+
+def test_summary_notes_name_what_bound_a_run():
+    quiet = {"capacity": G.capacity_summary([{}], G.NeatParams()),
+             "capped_relaxations": 0}
+    assert artefacts.summary_notes(quiet) == []
+    loud = {"capacity": G.capacity_summary([{"skipped_add_node": 4}], G.NeatParams()),
+            "capped_relaxations": 7}
+    notes = artefacts.summary_notes(loud)
+    assert len(notes) == 2 and all("\n" not in n for n in notes)
+    assert "neat.n_max = 24 in 1 generation (4 add-node" in notes[0]
+    assert notes[1].startswith("note: 7 forward passes ran the relaxation's whole cap")

@@ -289,3 +289,21 @@ def test_output_offset_learns_negative_returns_as_the_thesis_rule_learns_shifted
     moved = np.asarray(clipped.weights)[:, bias, 3:6] - w0[:, bias, 3:6]
     assert moved.max() <= 0.0 and moved.min() < 0.0
     assert (np.asarray(offset.weights)[:, bias, 3:6] - w0[:, bias, 3:6]).max() > 0.0
+
+
+def test_networks_that_never_settle_are_counted_where_they_run_the_cap():
+    # bias → output 0 (weight 12) and output 0 → itself (−20): the synchronous
+    # relaxation flips that output between about 1 and 0 and runs its whole cap
+    # (3 × genes sweeps) on every step; without the loop it settles at once.
+    cfg = NQ.EngineConfig(lanes=1, episodes_per_individual=5)  # the listing test's
+    bias, out0 = TOY_NEAT.n_inputs, TOY_NEAT.n_inputs + 1
+    settles = [(0, bias, out0, 12.0, True)]
+    flips = [*settles, (1, out0, out0, -20.0, True)]
+    counted = {}
+    for name, genes in (("settles", settles), ("flips", flips)):
+        pop = G.stack([G.make_genome(TOY_NEAT, [], genes)] * TOY_NEAT.pop_size)
+        _, res = generation(cfg, Bandit(), TOY_NEAT, pop, epsilon=0.0,
+                            learning_rate=1e-30)
+        counted[name] = (int(res.counts.capped), int(res.counts.env_steps))
+    assert counted["settles"][0] == 0
+    assert counted["flips"][0] == counted["flips"][1] > 0  # every step it acted
