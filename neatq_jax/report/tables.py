@@ -61,6 +61,7 @@ NEATQ_RUN = [
     m("enabled connections", "enabled_connections", thesis="enabled_connections"),
     m("wall time [s] (thesis: MATLAB)", "wall_time_s", thesis="matlab_time_s"),
     m("compile time [s]", "compile_time_s"), *CAPACITY,
+    m("forward passes that ran the relaxation's whole cap", "capped_relaxations"),
 ]
 WALKER_EPISODE = [
     m("heel strikes", "heel_strikes", thesis="heel_strikes"),
