@@ -25,9 +25,11 @@ class NeatParams:
     n_inputs: int = _f(8, "network inputs (the bias node comes on top)")
     n_outputs: int = _f(6, "network outputs")
     pop_size: int = _f(500, "population size P")
-    n_max: int = _f(24, "node slots per genome (inputs + bias + outputs + hidden)")
-    c_max: int = _f(96, "connection-gene slots per genome")
-    s_max: int = _f(32, "species slots")
+    n_max: int = _f(24, "node slots per genome (inputs + bias + outputs + hidden; "
+                        "full: new nodes skipped)")
+    c_max: int = _f(96, "connection-gene slots per genome (full: new links skipped)")
+    s_max: int = _f(32, "species slots (all taken: a would-be founder joins the "
+                        "closest species; summary.json capacity counts it)")
 
     # Speciation, eq 2.14, and threshold control.
     c1: float = _f(1.0, "distance weight of excess genes")
