@@ -168,6 +168,8 @@ def _forward(s: Setup, lanes: Lanes
     relaxation's whole cap (int32: networks that did not settle)."""
     safe = jnp.maximum(lanes.ind, 0)
     obs = observe.scale(lanes.obs, s.scaling, s.obs_stats)
+    # forward_net's call, with the sweeps kept. The caps are read inside the vmap
+    # as before: gathered outside it, XLA at level 0 rounded a return differently.
     y, sweeps = jax.vmap(lambda w, i, o: net.relax(
         w, s.kinds[i], o, s.iters[i], s.neat.no_change_threshold))(lanes.w, safe, obs)
     cap = s.iters[safe]
