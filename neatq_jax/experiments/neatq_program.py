@@ -244,11 +244,14 @@ class NeatQProgram(training.SolvingGenerations):
                 self.neat, self.setup.scaling, stats, self.mesh)
 
     def note(self, record: dict[str, Any]) -> str:
-        """Best fitness and speed."""
+        """Best fitness and speed; the relaxations at their cap when there were
+        any (they are what slows such a generation)."""
         solved = "  SOLVED" if record["solved"] else ""
+        capped = record.get("capped_relaxations")
+        capped = f"  {capped} capped relaxations" if capped else ""
         return (f"best {record['best_fitness']:7.3f}  longest "
                 f"{record['longest_episode_steps']:5d} steps  "
-                f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s{solved}")
+                f"{record['env_steps_per_s'] / 1e6:5.2f} M steps/s{capped}{solved}")
 
     # -- one generation ----------------------------------------------------------
 

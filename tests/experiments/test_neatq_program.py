@@ -430,3 +430,12 @@ def test_summary_notes_name_what_bound_a_run():
     assert len(notes) == 2 and all("\n" not in n for n in notes)
     assert "neat.n_max = 24 in 1 generation (4 add-node" in notes[0]
     assert notes[1].startswith("note: 7 forward passes ran the relaxation's whole cap")
+
+
+def test_the_progress_line_names_capped_relaxations_only_when_there_were_some():
+    record = {"solved": False, "best_fitness": 0.5, "longest_episode_steps": 300,
+              "env_steps_per_s": 4e5, "capped_relaxations": 0}
+    line = neatq_program.NeatQProgram.note(None, record)
+    assert "capped" not in line and "0.40 M steps/s" in line
+    line = neatq_program.NeatQProgram.note(None, {**record, "capped_relaxations": 12})
+    assert line.endswith("0.40 M steps/s  12 capped relaxations")
