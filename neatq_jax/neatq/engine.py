@@ -155,10 +155,17 @@ def enabled_mask(genome: Population) -> jax.Array:
     return count > 0
 
 
+def relax_net(w: jax.Array, kind: jax.Array, obs: jax.Array, iters: jax.Array,
+              neat: NeatParams) -> tuple[jax.Array, jax.Array]:
+    """Node outputs ``[N]`` of one network on inputs ``obs [n_in]`` and the
+    relaxation sweeps it ran (int32 [])."""
+    return net.relax(w, kind, obs, iters, neat.no_change_threshold)
+
+
 def forward_net(w: jax.Array, kind: jax.Array, obs: jax.Array, iters: jax.Array,
                 neat: NeatParams) -> jax.Array:
     """Node outputs ``[N]`` of one network on inputs ``obs [n_in]`` (relaxation)."""
-    return net.relax(w, kind, obs, iters, neat.no_change_threshold)[0]
+    return relax_net(w, kind, obs, iters, neat)[0]
 
 
 def _forward(s: Setup, lanes: Lanes
@@ -168,10 +175,10 @@ def _forward(s: Setup, lanes: Lanes
     relaxation's whole cap (int32: networks that did not settle)."""
     safe = jnp.maximum(lanes.ind, 0)
     obs = observe.scale(lanes.obs, s.scaling, s.obs_stats)
-    # forward_net's call, with the sweeps kept. The caps are read inside the vmap
-    # as before: gathered outside it, XLA at level 0 rounded a return differently.
-    y, sweeps = jax.vmap(lambda w, i, o: net.relax(
-        w, s.kinds[i], o, s.iters[i], s.neat.no_change_threshold))(lanes.w, safe, obs)
+    # The caps are read inside the vmap: gathered outside it (and passed in), XLA
+    # at level 0 rounded a return differently.
+    y, sweeps = jax.vmap(lambda w, i, o: relax_net(w, s.kinds[i], o, s.iters[i],
+                                                   s.neat))(lanes.w, safe, obs)
     cap = s.iters[safe]
     out0 = s.neat.n_inputs + 1
     y_out = y[:, out0 : out0 + s.spec.num_actions]
