@@ -2,6 +2,7 @@
 
     python benchmarks/pendulum_policies.py            # 2,000,000 random policies
     python benchmarks/pendulum_policies.py --random 100000
+    python benchmarks/pendulum_policies.py --solution RUN_DIR/solution.json
 
 A NEAT+Q network without hidden nodes acts greedily on ``argmax_a σ(w_a · x + b_a)``
 = ``argmax_a (w_a · x + b_a)``: a linear policy of its inputs ``x`` (the wrapped
@@ -19,13 +20,20 @@ angle / π and the velocity / 8). This script runs, frozen from the standard sta
 It prints how many of each succeed (10 s in a row within ±30° of upright), and for
 the switching controller how robust its successes are from 100 perturbed starts
 (±0.1 rad, ±0.1 rad/s, as ``neatq evaluate --perturb``).
+
+``--solution`` instead plays a saved network without hidden nodes (a run's
+``solution.json``) as the same linear policy, then 2,000 copies of it with Gaussian
+noise of 0.03, 0.1 and 0.3 on each of its nine weights: how thin the set of linear
+policies that succeed is around it.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -67,6 +75,30 @@ def switching(k_angle: jax.Array, k_rate: jax.Array, zone: jax.Array):
     return policy
 
 
+def linear_weights(solution: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``w [2, 3]`` and ``b [3]`` of a saved network without hidden nodes (nodes 0, 1
+    the inputs, 2 the bias, 3-5 the outputs, as :mod:`neatq_jax.genome.io` writes)."""
+    if any(n["kind_name"] == "hidden" for n in solution["nodes"]):
+        raise SystemExit("pendulum_policies.py: error: --solution has hidden nodes")
+    wb = np.zeros((3, 3), np.float32)
+    for gene in solution["genes"]:
+        if gene["enabled"]:
+            wb[gene["from"], gene["to"] - 3] += gene["weight"]
+    return wb[:2], wb[2]
+
+
+def near_solution(path: str, params) -> None:
+    """Print whether a saved linear network succeeds, and how often its noisy
+    copies do."""
+    w, b = (jnp.asarray(a) for a in linear_weights(json.loads(Path(path).read_text())))
+    won, _ = count(linear, params, w[None], b[None])
+    print(f"{path}: succeeds frozen: {bool(won)}")
+    for sigma in (0.03, 0.1, 0.3):
+        noise = sigma * jax.random.normal(jax.random.key(5), (2000, 3, 3))
+        won, _ = count(linear, params, w + noise[:, :2], b + noise[:, 2])
+        print(f"  noise {sigma:g} on every weight: {won} of 2,000 succeed")
+
+
 def count(make, params, *grids) -> tuple[int, jax.Array]:
     """Successes of ``make(*g)`` for every row ``g`` of ``grids``, and their mask."""
     start = jax.random.key(0)
@@ -78,10 +110,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--random", type=int, default=2_000_000,
                     help="random linear policies to try")
+    ap.add_argument("--solution", help="a saved network without hidden nodes")
     args = ap.parse_args()
     cfg, _ = load("pendulum_neatq")
     setup = pendulum_neatq.make_setup(cfg)
     params, perturbed = setup.standard, setup.perturbed
+    if args.solution:
+        near_solution(args.solution, params)
+        return
     print(f"pendulum_neatq physics: max torque {cfg['pendulum']['max_torque']} N m, "
           f"Δt {params.dt:.4f} s, {params.max_steps} decisions, goal "
           f"{params.goal_steps} in a row")

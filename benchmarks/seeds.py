@@ -25,7 +25,7 @@ import neatq_jax._host_devices  # noqa: F401
 
 # isort: split
 from neatq_jax import config as C
-from neatq_jax import experiments
+from neatq_jax import experiments, runlock
 from neatq_jax.checkpoint import Interrupted
 from neatq_jax.rundir import RunDir
 from neatq_jax.training import train_config
@@ -33,6 +33,16 @@ from neatq_jax.training import train_config
 DEFAULT_COLUMNS = (
     "solved", "generation_solved", "wall_time_s", "hidden_nodes", "enabled_connections",
 )  # fmt: skip
+
+
+def train_seed(path: Path, cfg: dict[str, Any], exp: Any) -> dict[str, Any]:
+    """Train one seed into the run directory ``path``; its summary. The directory's
+    lock is released when the run ends, so it can be evaluated or reported while
+    the later seeds train."""
+    with runlock.session():
+        run = RunDir.create(path, force=True)
+        run.write_config(cfg)
+        return train_config(cfg, exp, run)
 
 
 def lookup(summary: dict[str, Any], path: str) -> Any:
@@ -81,10 +91,8 @@ def main() -> None:
         rows = []
         for seed in args.seeds:
             cfg, exp = loaded[name, seed]
-            run = RunDir.create(out / name / f"seed{seed}", force=True)
-            run.write_config(cfg)
             try:
-                summary = train_config(cfg, exp, run)
+                summary = train_seed(out / name / f"seed{seed}", cfg, exp)
             except Interrupted as err:  # a KeyboardInterrupt: one line, no traceback
                 print(f"seeds.py: {err}", file=sys.stderr)
                 sys.exit(err.exit_code)

@@ -175,9 +175,9 @@ def bench_tabular(episodes: int, chunk: int) -> dict[str, Any]:
 
 
 def bench_pendulum(pop: int, episodes: int) -> dict[str, Any]:
-    """One NEAT+Q pendulum generation (configs/pendulum_neatq.toml: IE, 250 lanes)."""
+    """One NEAT+Q pendulum generation (pendulum_neatq_thesis.toml: IE, 250 lanes)."""
     cfg, exp = experiments.load(
-        ROOT / "configs" / "pendulum_neatq.toml",
+        ROOT / "configs" / "pendulum_neatq_thesis.toml",
         [f"neat.pop_size={pop}", f"neatq.episodes_per_individual={episodes}"],
     )
     program = exp.program(cfg, None)

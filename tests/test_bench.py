@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from neatq_jax import experiments, runlock
 from neatq_jax import neatq as NQ
 from neatq_jax.genome import network as net
 from neatq_jax.genome.layout import KIND_HIDDEN, KIND_OUTPUT
@@ -196,6 +197,36 @@ def test_seeds_script_checks_every_variant_before_training(tmp_path):
     assert proc.stderr.strip().count("\n") == 0, proc.stderr
     assert proc.stderr.startswith("seeds.py: error: pendulum.max_torque")
     assert proc.stdout == "" and not out.exists()
+
+
+def test_seeds_script_releases_each_run_directory_when_its_run_ends(tmp_path,
+                                                                  monkeypatch):
+    """A finished seed can be evaluated while later seeds still train."""
+    seeds = _bench_module("seeds")
+    cfg, exp = experiments.load(ROOT / "configs" / "smoke_pendulum_neatq.toml")
+    held = []
+
+    def fake_train(cfg, exp, run):
+        held.append(runlock.holder(run.path)[1])
+        return {"solved": False}
+
+    monkeypatch.setattr(seeds, "train_config", fake_train)
+    assert seeds.train_seed(tmp_path / "seed0", cfg, exp) == {"solved": False}
+    assert held == ["WRITE"]  # locked while it trains
+    assert runlock.holder(tmp_path / "seed0")[1] is None  # released (/proc/locks)
+
+
+def test_pendulum_policies_reads_a_saved_linear_network_as_its_policy():
+    policies = _bench_module("pendulum_policies")
+    nodes = [{"kind_name": k} for k in ("input",) * 2 + ("bias",) + ("output",) * 3]
+    genes = [{"from": f, "to": t, "weight": 10.0 * f + t, "enabled": f != 1 or t != 4}
+             for f in range(3) for t in range(3, 6)]
+    w, b = policies.linear_weights({"nodes": nodes, "genes": genes})
+    chex.assert_trees_all_equal(w, np.array([[3, 4, 5], [13, 0, 15]], np.float32))
+    chex.assert_trees_all_equal(b, np.array([23, 24, 25], np.float32))
+    with pytest.raises(SystemExit, match="hidden nodes"):
+        policies.linear_weights({"nodes": [*nodes, {"kind_name": "hidden"}],
+                                 "genes": genes})
 
 
 def _bench_module(name: str):

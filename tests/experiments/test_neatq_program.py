@@ -206,6 +206,23 @@ def test_greedy_test_never_accepts_a_network_that_fails_frozen(tmp_path):
     assert not prog.done(state)
 
 
+def test_score_greedy_makes_the_frozen_return_neats_fitness(tmp_path):
+    # pendulum_neatq selects on each learned network's frozen greedy return from
+    # the standard start, not on its learning episodes' mean return.
+    sets = ["neatq.success=greedy", "neatq.episodes_per_individual=2",
+            "neatq.selection=uniform"]
+    records = {}
+    for score in ("learning", "greedy"):
+        prog = _program(tmp_path, score, [*sets, f"neatq.score={score}"])
+        _, records[score] = prog.run_step(prog.initial_state(), 1)
+    greedy, learning = records["greedy"], records["learning"]
+    assert greedy["greedy_best_return"] == learning["greedy_best_return"]
+    assert greedy["best_score"] == pytest.approx(greedy["greedy_best_return"])
+    assert greedy["best_fitness"] == pytest.approx(greedy["best_score"])
+    assert learning["best_score"] != pytest.approx(learning["greedy_best_return"])
+    assert greedy["mean_score"] != pytest.approx(learning["mean_score"])
+
+
 def test_the_robust_test_plays_scaled_starts_and_compiles_once_per_size(tmp_path,
                                                                       capsys):
     # Networks passing the standard start get the perturbed starts; their count
