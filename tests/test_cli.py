@@ -205,7 +205,7 @@ BAD_SETS = [
     ("xor generations", ROOT / "configs/xor_neat.toml", "xor.generations=-3", ">= 1"),
     ("groups vs lanes", WALKER, "neatq.lanes=99", "99 lanes cannot be split evenly"),
     ("groups vs pop", ROOT / "configs/pendulum_neatq.toml", "neatq.groups=3",
-     "pop_size 1000 is not a multiple of groups 3"),
+     "pop_size 10000 is not a multiple of groups 3"),
     ("groups zero", WALKER, "neatq.groups=0", "neatq.groups: must be >= 1"),
     # The initial weight range and the mutation width are separate (SPEC §3).
     ("init weights zero", WALKER, "neat.init_weight_range=0",
