@@ -22,7 +22,8 @@ the switching controller how robust its successes are from 100 perturbed starts
 (±0.1 rad, ±0.1 rad/s, as ``neatq evaluate --perturb``).
 
 ``--solution`` instead plays a saved network without hidden nodes (a run's
-``solution.json``) as the same linear policy, then 2,000 copies of it with Gaussian
+``solution.json``, on the physics of the run's ``config.toml``) as the same linear
+policy, then 2,000 copies of it with Gaussian
 noise of 0.03, 0.1 and 0.3 on each of its nine weights: how thin the set of linear
 policies that succeed is around it.
 """
@@ -112,7 +113,8 @@ def main() -> None:
                     help="random linear policies to try")
     ap.add_argument("--solution", help="a saved network without hidden nodes")
     args = ap.parse_args()
-    cfg, _ = load("pendulum_neatq")
+    saved = Path(args.solution or ".").parent / "config.toml"  # the run's physics
+    cfg, _ = load(saved if args.solution and saved.exists() else "pendulum_neatq")
     setup = pendulum_neatq.make_setup(cfg)
     params, perturbed = setup.standard, setup.perturbed
     if args.solution:
