@@ -2,7 +2,7 @@
 
     python benchmarks/pendulum_policies.py            # 2,000,000 random policies
     python benchmarks/pendulum_policies.py --random 100000
-    python benchmarks/pendulum_policies.py --solution RUN_DIR/solution.json
+    python benchmarks/pendulum_policies.py --solution RUN_DIR
 
 A NEAT+Q network without hidden nodes acts greedily on ``argmax_a σ(w_a · x + b_a)``
 = ``argmax_a (w_a · x + b_a)``: a linear policy of its inputs ``x`` (the wrapped
@@ -21,26 +21,28 @@ It prints how many of each succeed (10 s in a row within ±30° of upright), and
 the switching controller how robust its successes are from 100 perturbed starts
 (±0.1 rad, ±0.1 rad/s, as ``neatq evaluate --perturb``).
 
-``--solution`` instead plays a saved network without hidden nodes (a run's
-``solution.json``, on the physics of the run's ``config.toml``) as the same linear
-policy, then 2,000 copies of it with Gaussian
-noise of 0.03, 0.1 and 0.3 on each of its nine weights: how thin the set of linear
-policies that succeed is around it.
+``--solution RUN_DIR`` instead plays a run's saved network, one without hidden
+nodes (:func:`neatq_jax.controller.load_controller`, on the run's own physics), as
+the same linear policy, then 2,000 copies of it with Gaussian noise of 0.03, 0.1 and
+0.3 on each of its nine weights: how thin the set of linear policies that succeed is
+around it.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from neatq_jax.config import ConfigError
+from neatq_jax.controller import load_controller
 from neatq_jax.experiments import load, pendulum_neatq
+from neatq_jax.genome import network
+from neatq_jax.genome.layout import KIND_HIDDEN, output_slots
 from neatq_jax.tasks import pendulum as task
 
 
@@ -76,24 +78,27 @@ def switching(k_angle: jax.Array, k_rate: jax.Array, zone: jax.Array):
     return policy
 
 
-def linear_weights(solution: dict) -> tuple[np.ndarray, np.ndarray]:
-    """``w [2, 3]`` and ``b [3]`` of a saved network without hidden nodes (nodes 0, 1
-    the inputs, 2 the bias, 3-5 the outputs, as :mod:`neatq_jax.genome.io` writes)."""
-    if any(n["kind_name"] == "hidden" for n in solution["nodes"]):
-        raise SystemExit("pendulum_policies.py: error: --solution has hidden nodes")
-    wb = np.zeros((3, 3), np.float32)
-    for gene in solution["genes"]:
-        if gene["enabled"]:
-            wb[gene["from"], gene["to"] - 3] += gene["weight"]
-    return wb[:2], wb[2]
+def linear_weights(genome, neat) -> tuple[np.ndarray, np.ndarray]:
+    """``w [n_in, n_out]`` and ``b [n_out]`` of a genome without hidden nodes: its
+    dense weights' input and bias rows, output columns."""
+    if (np.asarray(genome.node_kind) == KIND_HIDDEN).any():
+        raise SystemExit("pendulum_policies.py: error: --solution's network has "
+                         "hidden nodes")
+    w, outs = np.asarray(network.dense_weights(genome)), output_slots(neat)
+    return w[: neat.n_inputs, outs], w[neat.n_inputs, outs]
 
 
-def near_solution(path: str, params) -> None:
-    """Print whether a saved linear network succeeds, and how often its noisy
-    copies do."""
-    w, b = (jnp.asarray(a) for a in linear_weights(json.loads(Path(path).read_text())))
+def near_solution(run_dir: str) -> None:
+    """Print whether a run's saved linear network succeeds on the run's physics,
+    and how often its noisy copies do."""
+    try:
+        ctrl = load_controller(run_dir)
+    except ConfigError as err:  # not a run directory, a damaged solution.json
+        raise SystemExit(f"pendulum_policies.py: error: {err}") from None
+    params = ctrl.params
+    w, b = (jnp.asarray(a) for a in linear_weights(ctrl.genome, ctrl.neat))
     won, _ = count(linear, params, w[None], b[None])
-    print(f"{path}: succeeds frozen: {bool(won)}")
+    print(f"{run_dir}: succeeds frozen: {bool(won)}")
     for sigma in (0.03, 0.1, 0.3):
         noise = sigma * jax.random.normal(jax.random.key(5), (2000, 3, 3))
         won, _ = count(linear, params, w + noise[:, :2], b + noise[:, 2])
@@ -111,15 +116,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--random", type=int, default=2_000_000,
                     help="random linear policies to try")
-    ap.add_argument("--solution", help="a saved network without hidden nodes")
+    ap.add_argument("--solution", metavar="RUN_DIR",
+                    help="a NEAT+Q pendulum run whose saved network has no hidden node")
     args = ap.parse_args()
-    saved = Path(args.solution or ".").parent / "config.toml"  # the run's physics
-    cfg, _ = load(saved if args.solution and saved.exists() else "pendulum_neatq")
+    if args.solution:
+        near_solution(args.solution)
+        return
+    cfg, _ = load("pendulum_neatq")
     setup = pendulum_neatq.make_setup(cfg)
     params, perturbed = setup.standard, setup.perturbed
-    if args.solution:
-        near_solution(args.solution, params)
-        return
     print(f"pendulum_neatq physics: max torque {cfg['pendulum']['max_torque']} N m, "
           f"Δt {params.dt:.4f} s, {params.max_steps} decisions, goal "
           f"{params.goal_steps} in a row")

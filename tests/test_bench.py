@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from neatq_jax import experiments, runlock
+from neatq_jax import genome as G
 from neatq_jax import neatq as NQ
+from neatq_jax.genome import io as genome_io
 from neatq_jax.genome import network as net
 from neatq_jax.genome.layout import KIND_HIDDEN, KIND_OUTPUT
 from neatq_jax.physics import walker as phys
@@ -218,15 +220,17 @@ def test_seeds_script_releases_each_run_directory_when_its_run_ends(tmp_path,
 
 def test_pendulum_policies_reads_a_saved_linear_network_as_its_policy():
     policies = _bench_module("pendulum_policies")
-    nodes = [{"kind_name": k} for k in ("input",) * 2 + ("bias",) + ("output",) * 3]
-    genes = [{"from": f, "to": t, "weight": 10.0 * f + t, "enabled": f != 1 or t != 4}
-             for f in range(3) for t in range(3, 6)]
-    w, b = policies.linear_weights({"nodes": nodes, "genes": genes})
+    neat = G.NeatParams(n_inputs=2, n_outputs=3, n_max=8, c_max=12)
+    nodes = [{"id": i, "kind": k} for i, k in enumerate((1, 1, 4, 2, 2, 2))]
+    genes = [{"innovation": 3 * f + t, "from": f, "to": t, "weight": 10.0 * f + t,
+              "enabled": f != 1 or t != 4} for f in range(3) for t in range(3, 6)]
+    genome = genome_io.genome_from_json({"nodes": nodes, "genes": genes}, neat)
+    w, b = policies.linear_weights(genome, neat)
     chex.assert_trees_all_equal(w, np.array([[3, 4, 5], [13, 0, 15]], np.float32))
     chex.assert_trees_all_equal(b, np.array([23, 24, 25], np.float32))
+    hidden = {"nodes": [*nodes, {"id": 6, "kind": 3}], "genes": genes}
     with pytest.raises(SystemExit, match="hidden nodes"):
-        policies.linear_weights({"nodes": [*nodes, {"kind_name": "hidden"}],
-                                 "genes": genes})
+        policies.linear_weights(genome_io.genome_from_json(hidden, neat), neat)
 
 
 def _bench_module(name: str):
