@@ -163,7 +163,8 @@ def network_section(run: Run, out: Path) -> Section:
     caption = (f"The saved network{f' (thesis {fig_no})' if fig_no else ''}: node "
                "[id] and name; edge colour and width by weight (blue negative, red "
                "positive, darkest at the network's largest |weight|); arcs are "
-               "recurrent links, circles self-loops, dashed grey lines disabled "
+               "links that run back (recurrent ones, or out of an output), circles "
+               "self-loops, dashed grey lines disabled "
                "genes. solution.dot holds it for graphviz.")
     return Section("Network", figures=[Figure(name, caption)])
 

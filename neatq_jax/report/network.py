@@ -2,16 +2,16 @@
 ``solution.dot`` for users who have graphviz.
 
 Inputs (and the bias) sit on the left, outputs on the right, hidden nodes in
-between at their shortest distance from an input. Edge colour is the weight's
+between by their longest feed-forward path from an input. Edge colour is the weight's
 sign and size (blue negative, red positive, as the thesis), width its size;
-recurrent links bow as arcs, self-loops are small circles, disabled genes are
+links that run back (recurrent ones, or links out of an output) bow as arcs,
+self-loops are small circles, disabled genes are
 thin dashed grey lines.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -79,21 +79,43 @@ def parse_network(data: dict[str, Any], where: str) -> Net:
     return Net(kinds, names, parsed)
 
 
-def _depths(net: Net) -> dict[int, int]:
-    """Hidden node → its shortest distance (in enabled links) from an input."""
-    sources = net.of_kind(KIND_INPUT, KIND_BIAS)
-    depth = dict.fromkeys(sources, 0)
-    queue = deque(sources)
+def _back_links(net: Net) -> set[tuple[int, int]]:
+    """Enabled links (src, dst) that close a cycle in a depth-first walk from the
+    inputs and the bias, older genes first: without them the links form a DAG."""
     out: dict[int, list[int]] = {}
-    for g in net.genes:
+    for g in sorted(net.genes, key=lambda g: g.innovation):
         if g.enabled:
             out.setdefault(g.src, []).append(g.dst)
-    while queue:
-        node = queue.popleft()
+    back, done, active = set(), set(), set()
+
+    def walk(node: int) -> None:
+        active.add(node)
         for nxt in out.get(node, ()):
-            if nxt not in depth and net.kinds[nxt] == KIND_HIDDEN:
-                depth[nxt] = depth[node] + 1
-                queue.append(nxt)
+            if nxt in active:
+                back.add((node, nxt))
+            elif nxt not in done:
+                walk(nxt)
+        active.discard(node)
+        done.add(node)
+
+    for start in net.of_kind(KIND_INPUT, KIND_BIAS) + sorted(net.kinds):
+        if start not in done:
+            walk(start)
+    return back
+
+
+def _depths(net: Net) -> dict[int, int]:
+    """Hidden node → the most links on a path to it from an input, over the
+    enabled links but the back links (so every other link between hidden nodes
+    runs left to right); 1 for a hidden node no input reaches."""
+    back = _back_links(net)
+    forward = [(g.src, g.dst) for g in net.genes if g.enabled
+               and (g.src, g.dst) not in back and net.kinds[g.dst] == KIND_HIDDEN]
+    depth = dict.fromkeys(net.of_kind(KIND_INPUT, KIND_BIAS), 0)
+    for _ in net.of_kind(KIND_HIDDEN):  # longest paths in a DAG: |H| rounds suffice
+        for a, b in forward:
+            if a in depth and depth.get(b, -1) < depth[a] + 1:
+                depth[b] = depth[a] + 1
     return {h: depth.get(h, 1) for h in net.of_kind(KIND_HIDDEN)}
 
 
@@ -118,17 +140,17 @@ def _weight_scale(net: Net) -> float:
 
 
 def _edge(ax: Any, g: Gene, pos: dict, colour: Any, width: float) -> None:
-    """One gene: a self-loop circle, a recurrent arc or a straight arrow."""
+    """One gene: a self-loop circle, an arc if it runs back, else a straight arrow."""
     (x0, y0), (x1, y1) = pos[g.src], pos[g.dst]
     style_kw = dict(color=colour, lw=width, ls="-" if g.enabled else "--",
                     alpha=0.9 if g.enabled else 0.6, zorder=1 if g.enabled else 0)
     if g.src == g.dst:
         ax.add_patch(Circle((x0 + 0.025, y0 + 0.035), 0.03, fill=False, **style_kw))
         return
-    recurrent = x1 <= x0
+    back = x1 <= x0
     arrow = FancyArrowPatch(
         (x0, y0), (x1, y1), arrowstyle="-|>", mutation_scale=8, shrinkA=9,
-        shrinkB=9, connectionstyle=f"arc3,rad={0.45 if recurrent else 0.04}",
+        shrinkB=9, connectionstyle=f"arc3,rad={0.45 if back else 0.04}",
         **style_kw)
     ax.add_patch(arrow)
 
@@ -170,7 +192,7 @@ def draw_network(net: Net, title: str) -> Any:
         Line2D([], [], color="0.3", lw=1.5, label="connection (colour, width: weight)"),
         Line2D([], [], color="0.6", lw=0.8, ls="--", label="disabled gene"),
         Line2D([], [], color="0.3", lw=0, marker="$\\frown$", markersize=10,
-               label="arc: recurrent link, circle: self-loop"),
+               label="arc: a link that runs back, circle: self-loop"),
     ], loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=3, fontsize=7,
         frameon=False, bbox_transform=fig.transFigure)
     return fig

@@ -28,6 +28,23 @@ def test_layout_puts_hidden_nodes_between_by_depth():
     assert 0.0 < pos[4][0] < pos[5][0] < 1.0  # h4 one link from x1, h5 two
 
 
+def test_a_feed_forward_link_between_hidden_nodes_runs_left_to_right():
+    # h6 and h7 are both one link from an input, and h7 -> h6 is feed-forward: h6
+    # must stand right of h7 and its link be drawn straight. The loop h8 <-> h9
+    # keeps one straight link and one arc.
+    nodes = [*NET["nodes"][:4], *({"id": i, "kind": 3} for i in (6, 7, 8, 9))]
+    links = [(1, 6), (0, 7), (7, 6), (6, 3), (0, 8), (8, 9), (9, 8), (9, 3)]
+    net = network.parse_network({"nodes": nodes, "genes": [
+        {"innovation": i, "from": a, "to": b, "weight": 1.0, "enabled": True}
+        for i, (a, b) in enumerate(links)]}, "net")
+    pos = network.layout(net)
+    assert 0.0 < pos[7][0] < pos[6][0] < 1.0 and pos[8][0] < pos[9][0]
+    arrows = [p for p in network.draw_network(net, "t").axes[0].patches
+              if isinstance(p, FancyArrowPatch)]
+    bows = sorted(p.get_connectionstyle().rad for p in arrows)
+    assert bows.count(0.45) == 1 and bows.count(0.04) == len(links) - 1
+
+
 def test_drawing_shows_recurrence_self_loops_and_disabled_genes():
     fig = network.draw_network(network.parse_network(NET, "net"), "t")
     patches = fig.axes[0].patches
