@@ -100,8 +100,10 @@ def near_solution(run_dir: str) -> None:
     won, _ = count(linear, params, w[None], b[None])
     print(f"{run_dir}: succeeds frozen: {bool(won)}")
     for sigma in (0.03, 0.1, 0.3):
-        noise = sigma * jax.random.normal(jax.random.key(5), (2000, 3, 3))
-        won, _ = count(linear, params, w + noise[:, :2], b + noise[:, 2])
+        # one noise draw over the weight rows and the bias row together
+        noise = sigma * jax.random.normal(jax.random.key(5),
+                                          (2000, w.shape[0] + 1, w.shape[1]))
+        won, _ = count(linear, params, w + noise[:, :-1], b + noise[:, -1])
         print(f"  noise {sigma:g} on every weight: {won} of 2,000 succeed")
 
 
