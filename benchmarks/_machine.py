@@ -6,20 +6,33 @@ import os
 import platform
 
 
-def machine_info() -> dict[str, object]:
-    """CPU model, cores, RAM, jax/jaxlib versions and device count of this machine."""
-    import jax
-    import jaxlib
-
-    cpu = platform.processor() or platform.machine()
+def _cpuinfo() -> dict[str, str]:
+    """The first processor's fields of /proc/cpuinfo (empty where there is none)."""
+    fields: dict[str, str] = {}
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
+                if not line.strip():
                     break
+                key, _, value = line.partition(":")
+                fields[key.strip()] = value.strip()
     except OSError:
         pass
+    return fields
+
+
+def machine_info() -> dict[str, object]:
+    """CPU model, family and widest SIMD, cores, RAM, jax/jaxlib versions and device
+    count of this machine. Family and SIMD tell hosts apart where a VM masks the
+    model name (an "AMD EPYC" of family 26 with AVX-512 ran the walker engine about
+    twice as fast as earlier ones)."""
+    import jax
+    import jaxlib
+
+    info = _cpuinfo()
+    flags = set(info.get("flags", "").split())
+    simd = next((isa for isa in ("avx512f", "avx2", "avx", "sse4_2") if isa in flags),
+                None)
     ram_gib = None
     try:
         pages = os.sysconf("SC_PHYS_PAGES")
@@ -27,7 +40,10 @@ def machine_info() -> dict[str, object]:
     except (ValueError, OSError):
         pass
     return {
-        "cpu": cpu,
+        "cpu": info.get("model name") or platform.processor() or platform.machine(),
+        "cpu_family": info.get("cpu family"),
+        "cpu_model": info.get("model"),
+        "simd": simd,
         "cores": os.cpu_count(),
         "ram_gib": ram_gib,
         "jax": jax.__version__,

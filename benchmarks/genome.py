@@ -16,9 +16,11 @@ import argparse
 import os
 import platform
 import statistics
+import sys
 import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -26,24 +28,11 @@ import numpy as np
 from neatq_jax import genome as G
 from neatq_jax.experiments.xor import XOR_INPUTS, XOR_TARGETS, xor_fitness
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import print_machine  # noqa: E402
+
 WALKER = G.NeatParams(n_inputs=8, n_outputs=6, pop_size=1000, n_max=24, c_max=96)
 XOR = G.NeatParams(n_inputs=2, n_outputs=1, pop_size=150, n_max=24, c_max=64)
-
-
-def machine_info() -> str:
-    """CPU model, core count, Python, JAX and device."""
-    cpu = platform.processor() or "?"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(ln.split(":", 1)[1].strip() for ln in f if "model name" in ln)
-    except (OSError, StopIteration):
-        pass
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    return (
-        f"machine: {cpu}, {os.cpu_count()} cores, {platform.system()} "
-        f"{platform.release()}, load average {load}\npython "
-        f"{platform.python_version()}, jax {jax.__version__}, device {jax.devices()[0]}"
-    )
 
 
 def timings(fn: Callable[[], object], repeats: int) -> list[float]:
@@ -257,7 +246,12 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats, no 10k")
     args = parser.parse_args()
     repeats = 3 if args.quick else 9
-    print(machine_info())
+    print_machine()
+    print(
+        f"python {platform.python_version()}, {platform.system()} "
+        f"{platform.release()}, load average "
+        + ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    )
     bench_forward(repeats)
     bench_tell([500, 1000] if args.quick else [500, 1000, 10_000], repeats)
     bench_xor(10 if args.quick else 30)

@@ -473,7 +473,8 @@ def markdown(res: dict[str, Any]) -> str:
         "",
         f"Command: `{res['command']}`",
         "",
-        f"Machine: {m['cpu']}, {m['cores']} cores, {m['ram_gib']} GiB RAM, "
+        f"Machine: {m['cpu']} (family {m.get('cpu_family')}, {m.get('simd')}), "
+        f"{m['cores']} cores, {m['ram_gib']} GiB RAM, "
         f"{m['backend']} x {m['devices']} device(s), jax {m['jax']}, jaxlib "
         f"{m['jaxlib']}, Python {m['python']}; load average "
         f"{m['load_average_start']} at the start, {m['load_average_end']} at the end."

@@ -149,8 +149,8 @@ def test_bench_tiny_writes_the_results_schema(tmp_path):
     assert path.with_suffix(".md").is_file()
     res = json.loads(path.read_text())
     assert res["mode"] == "tiny" and res["scaled"] is True
-    for key in ("cpu", "cores", "ram_gib", "jax", "jaxlib", "devices",
-                "load_average_start", "load_average_end"):  # fmt: skip
+    for key in ("cpu", "cpu_family", "simd", "cores", "ram_gib", "jax", "jaxlib",
+                "devices", "load_average_start", "load_average_end"):  # fmt: skip
         assert key in res["machine"], key
     assert set(res["workloads"]) == {"tabular", "pendulum", "walker"}
     for name, w in res["workloads"].items():
