@@ -1,9 +1,16 @@
-"""Machine description printed beside every benchmark figure."""
+"""Machine description printed beside every benchmark figure, and ``neatq train``
+in a fresh process, timed as a user's run."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
 
 
 def _cpuinfo() -> dict[str, str]:
@@ -64,3 +71,27 @@ def own_cache_env() -> dict[str, str]:
     ``NEATQ_CACHE_DIR`` decides, as for a user (else "cold" could be warm)."""
     return {k: v for k, v in os.environ.items()
             if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE"))}
+
+
+def train_process(config: str, seed: int, cache: str, out: Path,
+                  overrides: Sequence[str] = ()) -> dict:
+    """``neatq train`` in a fresh process with the compilation cache ``cache``;
+    its summary, with the whole process's wall time as ``process_s``."""
+    env = {**own_cache_env(), "NEATQ_CACHE_DIR": cache}
+    sets = [x for o in overrides for x in ("--set", o)]
+    command = [sys.executable, "-m", "neatq_jax.cli", "train", config, "--seed",
+               str(seed), "--out", str(out), "--quiet", "--force", "--no-report", *sets]
+    t0 = time.perf_counter()
+    with subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True) as child:
+        try:
+            _, stderr = child.communicate()
+        except KeyboardInterrupt:
+            # Ctrl-C reached the child too: wait while it saves a checkpoint and
+            # stops (subprocess.run would kill it; a second SIGINT would abort it).
+            child.wait()
+            raise
+    wall = time.perf_counter() - t0
+    if child.returncode:
+        raise SystemExit(stderr)
+    return {**json.loads((out / "summary.json").read_text()), "process_s": wall}

@@ -32,10 +32,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -51,7 +49,7 @@ import jax.numpy as jnp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _compile_log import compile_log, parse, print_breakdown  # noqa: E402
 from _cpu_profile import print_kernels, print_perf  # noqa: E402
-from _machine import own_cache_env, print_machine  # noqa: E402
+from _machine import print_machine, train_process  # noqa: E402
 from _walker_profile import lane_sweep, profile  # noqa: E402
 
 from neatq_jax import experiments  # noqa: E402
@@ -242,23 +240,6 @@ def run_seed(seed: int, lanes: int, overrides: list[str],
     cfg, exp = experiments.load(config, [f"neatq.lanes={lanes}", *overrides], seed)
     with tempfile.TemporaryDirectory() as tmp:
         return train_config(cfg, exp, RunDir.create(Path(tmp) / "run"))
-
-
-def train_process(config: str, seed: int, cache: str, out: Path,
-                  overrides: list[str] = ()) -> dict:
-    """``neatq train`` in a fresh process with the compilation cache ``cache``;
-    its summary, with the whole process's wall time as ``process_s``."""
-    env = {**own_cache_env(), "NEATQ_CACHE_DIR": cache}
-    sets = [x for o in overrides for x in ("--set", o)]
-    t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "neatq_jax.cli", "train", config,
-                           "--seed", str(seed), "--out", str(out), "--quiet",
-                           "--force", "--no-report", *sets], env=env,
-                          capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if done.returncode:
-        raise SystemExit(done.stderr)
-    return {**json.loads((out / "summary.json").read_text()), "process_s": wall}
 
 
 def run_seeds(args) -> None:

@@ -7,8 +7,12 @@
         --variant ie-autodiff:neatq.td_update=autodiff
 
 Each run trains in-process into ``--out/<variant>/seed<N>`` exactly as
-``neatq train CONFIG --seed N --set ...`` would. Columns are dotted paths into
-``summary.json`` (``--column``); a results JSON lands in ``--out/results.json``.
+``neatq train CONFIG --seed N --set ...`` would, so later seeds reuse the first
+one's compiled programs. ``--fresh`` instead runs that ``neatq train`` command in a
+fresh process per seed with an empty compilation cache, so every wall time includes
+a cold compile, as a user's first run would (column ``process_s``: the whole
+process). Columns are dotted paths into ``summary.json`` (``--column``); a results
+JSON lands in ``--out/results.json``.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import argparse
 import json
 import statistics
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +34,9 @@ from neatq_jax import experiments, runlock
 from neatq_jax.checkpoint import Interrupted
 from neatq_jax.rundir import RunDir
 from neatq_jax.training import train_config
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import train_process  # noqa: E402
 
 DEFAULT_COLUMNS = (
     "solved", "generation_solved", "wall_time_s", "hidden_nodes", "enabled_connections",
@@ -43,6 +51,15 @@ def train_seed(path: Path, cfg: dict[str, Any], exp: Any) -> dict[str, Any]:
         run = RunDir.create(path, force=True)
         run.write_config(cfg)
         return train_config(cfg, exp, run)
+
+
+def train_fresh(path: Path, config: str, seed: int, overrides: list[str]
+                ) -> dict[str, Any]:
+    """Train one seed into ``path`` with ``neatq train`` in a fresh process and an
+    empty compilation cache; its summary, with the process's wall time as
+    ``process_s``."""
+    with tempfile.TemporaryDirectory() as cache:
+        return train_process(config, seed, cache, path, overrides)
 
 
 def lookup(summary: dict[str, Any], path: str) -> Any:
@@ -71,8 +88,13 @@ def main() -> None:
                         help="name:section.key=value,... (repeatable)")
     parser.add_argument("--column", action="append", default=[])
     parser.add_argument("--out", default="runs/seeds")
+    parser.add_argument("--fresh", action="store_true",
+                        help="each seed in a fresh `neatq train` process with an "
+                             "empty compilation cache (adds column process_s)")
     args = parser.parse_args()
     columns = args.column or list(DEFAULT_COLUMNS)
+    if args.fresh and "process_s" not in columns:
+        columns.append("process_s")
     variants = [parse_variant(v) for v in args.variant] or [("default", [])]
     out = Path(args.out)
     # Every run's config is checked before the first one trains: a bad override in
@@ -91,11 +113,17 @@ def main() -> None:
         rows = []
         for seed in args.seeds:
             cfg, exp = loaded[name, seed]
+            path = out / name / f"seed{seed}"
             try:
-                summary = train_seed(out / name / f"seed{seed}", cfg, exp)
+                summary = (train_fresh(path, args.config, seed, args.overrides + extra)
+                           if args.fresh else train_seed(path, cfg, exp))
             except Interrupted as err:  # a KeyboardInterrupt: one line, no traceback
                 print(f"seeds.py: {err}", file=sys.stderr)
                 sys.exit(err.exit_code)
+            except KeyboardInterrupt:  # --fresh: the child stopped with a checkpoint
+                print(f"seeds.py: interrupted; resume with neatq train --resume {path}",
+                      file=sys.stderr)
+                sys.exit(130)
             row = [lookup(summary, c) for c in columns]
             rows.append(row)
             results.append({"variant": name, "seed": seed, "overrides": extra,

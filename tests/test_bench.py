@@ -201,6 +201,28 @@ def test_seeds_script_checks_every_variant_before_training(tmp_path):
     assert proc.stdout == "" and not out.exists()
 
 
+def test_seeds_script_fresh_trains_each_seed_in_its_own_cold_process(tmp_path):
+    """--fresh: the run directory is neatq train's, and the row has its process time."""
+    out = tmp_path / "seeds"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "seeds.py"), "smoke_pendulum_neatq",
+         "--seeds", "3", "--fresh", "--column", "generations_run", "--out", str(out)],
+        capture_output=True, text=True, cwd=ROOT, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "default" / "seed3" / "summary.json").read_text())
+    chex.assert_equal(summary["generations_run"], 2)
+    assert (out / "default" / "seed3" / "config.toml").is_file()
+    header, _, row = proc.stdout.splitlines()[:3]
+    assert header == "| variant | seed | generations_run | process_s |"
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[:3] == ["default", "3", "2"]
+    # The whole process outlasts the training it reports, compile included.
+    assert float(cells[3]) > summary["wall_time_s"] > summary["compile_time_s"] > 0
+    (result,) = json.loads((out / "results.json").read_text())
+    assert result["process_s"] == pytest.approx(float(cells[3]), rel=1e-2)
+
+
 def test_seeds_script_releases_each_run_directory_when_its_run_ends(tmp_path,
                                                                   monkeypatch):
     """A finished seed can be evaluated while later seeds still train."""
