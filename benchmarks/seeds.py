@@ -12,7 +12,10 @@ one's compiled programs. ``--fresh`` instead runs that ``neatq train`` command i
 fresh process per seed with an empty compilation cache, so every wall time includes
 a cold compile, as a user's first run would (column ``process_s``: the whole
 process). Columns are dotted paths into ``summary.json`` (``--column``); a results
-JSON lands in ``--out/results.json``.
+JSON lands in ``--out/results.json``. At the end a comparison table gives each
+variant's solved count, the median (range) generation and wall time of its solved
+runs, and Fisher's exact test of its solved count against the first variant's
+(also written to ``--out/comparison.md``).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from neatq_jax.training import train_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import train_process  # noqa: E402
+from _stats import comparison_table, summarize  # noqa: E402
 
 DEFAULT_COLUMNS = (
     "solved", "generation_solved", "wall_time_s", "hidden_nodes", "enabled_connections",
@@ -106,11 +110,11 @@ def main() -> None:
     except C.ConfigError as err:
         print(f"seeds.py: error: {err}", file=sys.stderr)
         sys.exit(2)
-    results = []
+    results, compared = [], []
     print("| variant | seed | " + " | ".join(columns) + " |")
     print("|---" * (len(columns) + 2) + "|")
     for name, extra in variants:
-        rows = []
+        rows, summaries = [], []
         for seed in args.seeds:
             cfg, exp = loaded[name, seed]
             path = out / name / f"seed{seed}"
@@ -126,6 +130,7 @@ def main() -> None:
                 sys.exit(130)
             row = [lookup(summary, c) for c in columns]
             rows.append(row)
+            summaries.append(summary)
             results.append({"variant": name, "seed": seed, "overrides": extra,
                             **dict(zip(columns, row, strict=True))})
             cells = [f"{v:.3g}" if isinstance(v, float) else str(v) for v in row]
@@ -136,8 +141,12 @@ def main() -> None:
             means.append(f"{statistics.mean(nums):.3g}±{statistics.pstdev(nums):.2g}"
                          if nums else "-")
         print(f"| {name} | mean±std | " + " | ".join(means) + " |", flush=True)
+        compared.append(summarize(name, summaries))
+    table = comparison_table(compared)
+    print("\n" + "\n".join(table))
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    (out / "comparison.md").write_text("\n".join(table) + "\n")
 
 
 if __name__ == "__main__":

@@ -221,6 +221,43 @@ def test_seeds_script_fresh_trains_each_seed_in_its_own_cold_process(tmp_path):
     assert float(cells[3]) > summary["wall_time_s"] > summary["compile_time_s"] > 0
     (result,) = json.loads((out / "results.json").read_text())
     assert result["process_s"] == pytest.approx(float(cells[3]), rel=1e-2)
+    # The comparison table: the smoke run does not solve, so no spread to give.
+    table = (out / "comparison.md").read_text().splitlines()
+    assert table[2] == "| default | 0 / 1 | - | - | - |"
+    assert proc.stdout.rstrip().endswith(table[2])
+
+
+@pytest.mark.parametrize(("table", "p"), [
+    # SciPy's scipy.stats.fisher_exact (two-sided) on the same tables.
+    ((8, 10, 6, 10), 0.6285), ((11, 20, 8, 20), 0.5273), ((11, 20, 5, 20), 0.1053),
+    ((5, 5, 2, 5), 0.1667), ((6, 7, 4, 7), 0.5594), ((16, 30, 15, 30), 1.0),
+    ((3, 3, 0, 3), 0.1), ((0, 10, 0, 10), 1.0),
+])  # fmt: skip
+def test_fisher_exact_gives_scipys_two_sided_p_values(table, p):
+    stats = _bench_module("_stats")
+    assert stats.fisher_exact(*table) == pytest.approx(p, abs=5e-5)
+    # Swapping the variants, or solved with unsolved, tests the same table.
+    a, n, b, m = table
+    assert stats.fisher_exact(b, m, a, n) == pytest.approx(p, abs=5e-5)
+    assert stats.fisher_exact(n - a, n, m - b, m) == pytest.approx(p, abs=5e-5)
+    with pytest.raises(ValueError, match="between 0 and the runs"):
+        stats.fisher_exact(4, 3, 0, 3)
+
+
+def test_the_comparison_table_gives_each_variants_solved_runs_and_their_spread():
+    stats = _bench_module("_stats")
+    on = stats.summarize("on", [
+        {"solved": True, "generation_solved": g, "wall_time_s": t}
+        for g, t in ((55, 68.8), (73, 86.1), (100, 124.7))
+    ] + [{"solved": False, "generation_solved": None, "wall_time_s": 500.0}] * 2)
+    off = stats.summarize("off", [{"solved": True, "generation_solved": 81,
+                                   "wall_time_s": 165.0}]
+                          + [{"solved": False, "wall_time_s": 510.0}] * 4)
+    chex.assert_equal((on.solved, on.runs, on.generations), (3, 5, [55, 73, 100]))
+    header, _, first, second = stats.comparison_table([on, off])
+    assert header.endswith("| p vs on |")
+    assert first == "| on | 3 / 5 | 73 (55–100) | 86.1 (68.8–125) | - |"
+    assert second == "| off | 1 / 5 | 81 | 165 | 0.52 |"
 
 
 def test_seeds_script_releases_each_run_directory_when_its_run_ends(tmp_path,
