@@ -107,8 +107,9 @@ def _assign_species(
 
 # NEAT's bookkeeping runs once a generation and takes milliseconds, but its
 # programs are large: LLVM's optimisations would triple their compile time, and
-# XLA's CPU fusion emitters double it again, for nothing (the new generation is
-# the same bit for bit; tested in tests/genome).
+# XLA's CPU fusion emitters double it again. Level 0 is also what every result was
+# made with: the optimised build is the same bit for bit at small sizes (tested in
+# tests/genome) but not always at pop 10,000 (docs/speed.md, "NEAT's tell").
 # (_xla_options.fast_compile_options leaves out the emitters' switch where jaxlib
 # no longer has it.)
 FAST_COMPILE = fast_compile_options()

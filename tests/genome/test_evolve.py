@@ -148,7 +148,8 @@ def test_evolve_callback_and_xor_solves():
 def test_fast_compile_of_init_and_tell_gives_the_same_generations():
     # init and tell are compiled without LLVM's optimisations or XLA's CPU fusion
     # emitters (evolve.FAST_COMPILE): the population and the next generations must
-    # be the same bit for bit as with XLA's defaults.
+    # be the same bit for bit as with XLA's defaults (at this size; not always at
+    # pop 10,000, see evolve.FAST_COMPILE).
     import importlib
 
     import chex
