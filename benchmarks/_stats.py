@@ -54,14 +54,15 @@ def summarize(name: str, summaries: Sequence[dict[str, Any]]) -> VariantSummary:
                           known("wall_time_s"))
 
 
-def spread(values: Sequence[float], digits: str = ".3g") -> str:
-    """``median (low–high)``, the median alone for one value, ``-`` for none."""
+def spread(values: Sequence[float]) -> str:
+    """``median (low–high)`` to 3 digits, the median alone for one value, ``-``
+    for none."""
     if not values:
         return "-"
-    median = format(statistics.median(values), digits)
+    median = f"{statistics.median(values):.3g}"
     if len(values) == 1:
         return median
-    return f"{median} ({format(min(values), digits)}–{format(max(values), digits)})"
+    return f"{median} ({min(values):.3g}–{max(values):.3g})"
 
 
 def comparison_table(variants: Sequence[VariantSummary]) -> list[str]:
