@@ -54,6 +54,7 @@ from _walker_profile import lane_sweep, profile  # noqa: E402
 
 from neatq_jax import experiments  # noqa: E402
 from neatq_jax._threefry import UnrolledJit  # noqa: E402
+from neatq_jax.experiments.artefacts import group_balance  # noqa: E402
 from neatq_jax.experiments.neatq_program import _run_groups  # noqa: E402
 
 # The module, not the function that neatq_jax.genome exports under that name.
@@ -159,6 +160,28 @@ def run_throughput(args) -> None:
     print(f"  physics alone, {lanes} lanes, one device: {phys / 1e6:.2f} M steps/s; "
           f"engine per device {steps / play / devices / 1e6:.2f} M/s = "
           f"{steps / play / devices / phys:.2f} of physics")
+    print_split(rest, wall, play, steps)
+
+
+def print_split(rows: list, wall: float, play: float, steps: int) -> None:
+    """Where whole generations' time goes, and what the groups' spread costs."""
+    test = sum(r[2].get("greedy_test_s", 0.0) for r in rows)
+    neat = sum(r[2].get("neat_s", 0.0) for r in rows)
+    rest = wall - play - test - neat
+    print(f"  whole generations: engine calls {play:.2f} s, greedy test {test:.2f} s, "
+          f"NEAT's reproduction {neat:.2f} s, the rest {rest:.2f} s")
+    frozen = sum(r[2].get("greedy_env_steps", 0) for r in rows)
+    if frozen:
+        print(f"  the greedy test's frozen episodes: {frozen:,} env-steps "
+              f"({frozen / test / 1e6:.2f} M/s); with them, whole generations ran "
+              f"{(steps + frozen) / wall / 1e6:.2f} M env-steps/s")
+    balance = group_balance([r[2]["group_lane_steps"] for r in rows])
+    per_gen = " ".join(f"{r[2]['group_balance']:.2f}" for r in rows)
+    print(f"  group balance (mean / slowest group's loop steps × lanes) {balance:.3f}, "
+          f"by generation {per_gen}")
+    print(f"  => the faster groups' devices wait {1 - balance:.0%} of the engine's "
+          f"time; at a balance of 1 the engine would run about "
+          f"{steps / play / balance / 1e6:.2f} M env-steps/s")
 
 
 def run_cpu_profile(args) -> None:

@@ -42,7 +42,7 @@ def effect(config: str, overrides: list[str], episodes: int, seed: int) -> dict:
     program = exp.program(cfg, RunDir.create(Path(tempfile.mkdtemp()) / "run"))
     state = program.initial_state()
     pop = state["neat"].population
-    res = program._play(pop, 1, state["obs_stats"])
+    res, _ = program._play(pop, 1, state["obs_stats"])
     before = jax.vmap(G.dense_weights)(pop)
     iters = jax.vmap(G.max_iterations)(pop)
     keys = candidate_keys(jax.random.key(seed), 1)

@@ -67,6 +67,13 @@ def on_default_device(tree: Any) -> Any:
     return jax.device_put(tree, jax.local_devices()[0])
 
 
+def side_device() -> jax.Device:
+    """The process's last local device (its first when it has one): where work
+    that runs beside the default device's, such as NEAT's reproduction beside
+    the greedy test, gets a core of its own."""
+    return jax.local_devices()[-1]
+
+
 def call_placed(compiled: Any, *args: Any) -> Any:
     """Run an AOT-``compiled`` call with ``args`` moved to the layout it was compiled
     for; its results come back on the default device.

@@ -47,7 +47,7 @@ GENS = PENDULUM_GENERATIONS
 PENDULUM = RUNS["pendulum"]
 WALKER_CUT = 1  # the walker copy resumed as if killed after this generation
 OUTPUTS = ("summary.json", "solution.json", "trajectory.csv", "solving_episode.csv")
-WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s", "greedy_test_s",
+WALL = {"wall_time_s", "compile_time_s", "env_steps_per_s", "greedy_test_s", "neat_s",
         "evaluation_time_s"}
 
 

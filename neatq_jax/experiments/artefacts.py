@@ -277,6 +277,23 @@ def run_online_return(records: list[dict[str, Any]]) -> float | None:
     return sum(value * n for value, n in rows) / sum(n for _, n in rows)
 
 
+def group_balance(group_steps: Any) -> float | None:
+    """Mean over max of the groups' loop steps × lanes, summed over generations:
+    ``group_steps`` rows ``[G]``, one per generation. The groups play side by
+    side, so this is the share of the devices' loop time not spent waiting for
+    the slowest group (1 with one group; None without rows)."""
+    rows = [np.asarray(r, np.float64) for r in group_steps]
+    slowest = sum(r.max() for r in rows if r.size)
+    return float(sum(r.mean() for r in rows if r.size) / slowest) if slowest else None
+
+
+def run_group_balance(records: list[dict[str, Any]]) -> float | None:
+    """The run's group balance (``group_balance``) from the
+    generations' ``group_lane_steps`` (None when no generation has them)."""
+    return group_balance([r["group_lane_steps"] for r in records
+                          if r.get("group_lane_steps")])
+
+
 def finish_neatq(program: Any, state: dict[str, Any], steps: int,
                  timing: dict[str, float]) -> dict[str, Any]:
     """Write ``solution.json``, the episode CSVs; return the run's summary."""
@@ -300,6 +317,7 @@ def finish_neatq(program: Any, state: dict[str, Any], steps: int,
         "capped_relaxations": sum(int(r.get("capped_relaxations") or 0)
                                   for r in records),
         "online_return": run_online_return(records),
+        "group_balance": run_group_balance(records),
     }
     score = None if solved else float(record["score"])
     if not solved and not np.isfinite(record["score"]):  # stopped before gen 1

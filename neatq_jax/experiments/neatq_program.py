@@ -40,16 +40,16 @@ from neatq_jax import neatq as NQ
 from neatq_jax import resources, training
 from neatq_jax._threefry import UnrolledJit
 from neatq_jax.checkpoint import warn
-from neatq_jax.devices import call_placed, on_default_device
+from neatq_jax.devices import call_placed, on_default_device, side_device
 from neatq_jax.experiments import artefacts, sections
-from neatq_jax.experiments.artefacts import _frozen, _rollouts
+from neatq_jax.experiments.artefacts import _frozen, _rollouts, group_balance
 from neatq_jax.genome.evolve import FAST_COMPILE
 from neatq_jax.neatq import observe
 from neatq_jax.rundir import RunDir
 from neatq_jax.tasks import base
 
 WALL_TIME_FIELDS = ("wall_time_s", "compile_time_s", "env_steps_per_s",
-                    "greedy_test_s", "evaluation_time_s")
+                    "greedy_test_s", "neat_s", "evaluation_time_s")
 _TOTALS = ("env_steps", "episodes", "lane_steps", "nan_episodes", "greedy_episodes",
            "greedy_env_steps")
 
@@ -213,7 +213,7 @@ class NeatQProgram(training.SolvingGenerations):
         if self._compiled is None:  # overlaps NEAT's compiles below (two cores)
             self._compiled = InBackground(compiled_groups, self._args0)
         neat_state = on_default_device(G.init(self.k_init, self.neat))
-        _compile_tell(neat_state, self.neat)
+        _compile_tell(neat_state, self.engine, self.neat)
         genome = jax.tree.map(lambda x: np.zeros(x.shape[1:], x.dtype),
                               neat_state.population)
         trace = np.zeros((self.spec.max_steps, len(self.spec.trace_fields)), np.float32)
@@ -255,15 +255,19 @@ class NeatQProgram(training.SolvingGenerations):
 
     # -- one generation ----------------------------------------------------------
 
-    def _play(self, pop: G.Population, gen: int, stats: Any) -> NQ.GenerationResult:
-        """The generation's episodes: compiled on first use, run on the mesh."""
+    def _play(self, pop: G.Population, gen: int, stats: Any
+              ) -> tuple[NQ.GenerationResult, np.ndarray]:
+        """The generation's episodes: compiled on first use, run on the mesh; and
+        each group's loop steps × lanes ``[G]``, whose spread is the time the
+        faster groups' devices wait for the slowest (``group_balance``)."""
         if isinstance(self._compiled, InBackground):
             self._compiled = self._compiled.result()
         elif self._compiled is None:
             self._compiled = compiled_groups(self._args0)
         out = call_placed(self._compiled, pop, self._gen_key(gen), self.hp,
                           self.params, stats)
-        return jax.block_until_ready(_merge_groups(out, self.engine.fitness))
+        res = jax.block_until_ready(_merge_groups(out, self.engine.fitness))
+        return res, np.asarray(jax.device_get(out.counts.lane_steps), np.int64)
 
     def run_step(self, state: dict[str, Any], gen: int
                  ) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -271,8 +275,12 @@ class NeatQProgram(training.SolvingGenerations):
         t0 = time.perf_counter()
         neat_state, stats = state["neat"], state["obs_stats"]
         pop = neat_state.population
-        res = self._play(pop, gen, stats)
+        res, group_steps = self._play(pop, gen, stats)
         play_s = time.perf_counter() - t0
+        # NEAT's reproduction needs the greedy test only to score by it: otherwise
+        # it is dispatched first and runs beside the test (dropped if that solves).
+        child = self._reproduce(neat_state, pop, res) if self.score == "learning" \
+            else None
         test = None
         if self.engine.success == "greedy" or self.score != "learning":
             test = self._greedy_test(pop, res, gen, stats)
@@ -285,19 +293,28 @@ class NeatQProgram(training.SolvingGenerations):
         solution = self._solution(pop, res, test, gen, stats)
         state = dict(state, totals=_add_totals(state["totals"], res, test),
                      best=self._best(state["best"], pop, res, gen))
-        record = self._record(gen, res, test, play_s, neat_state)
+        record = self._record(gen, res, test, play_s, neat_state, group_steps)
         if gen == 1:
             self._check_q_range(record)
         if solution is not None:
             return dict(state, solution=solution), record
-        pop = _inherit(pop, res.weights, self.engine.lamarckian,
-                       self.neat.weight_cap)
-        neat_state, metrics = G.tell(neat_state._replace(population=pop),
-                                     res.fitness, None, self.neat)
+        t0 = time.perf_counter()
+        neat_state, metrics = child or self._reproduce(neat_state, pop, res)
+        metrics = jax.device_get(metrics)  # waits for the reproduction
+        neat_state = on_default_device(neat_state)
+        # The time NEAT kept the generation waiting (not what it ran beside the test).
+        record["neat_s"] = time.perf_counter() - t0
         state["neat"] = neat_state
         if self.setup.scaling.mode == "running":
             state["obs_stats"] = jax.device_get(_merge_stats(stats, res.obs_sums))
-        return state, {**record, **_tell_metrics(jax.device_get(metrics))}
+        return state, {**record, **_tell_metrics(metrics)}
+
+    def _reproduce(self, neat_state: G.NeatState, pop: G.Population,
+                   res: NQ.GenerationResult) -> tuple[G.NeatState, dict[str, Any]]:
+        """NEAT's next population from this generation's fitness, on the side
+        device (:func:`_reproduce`)."""
+        return _reproduce(neat_state, pop, res.weights, res.fitness, self.engine,
+                          self.neat)
 
     def _check_q_range(self, record: dict[str, Any]) -> None:
         """Warn once when no learning episode of generation 1 returned as much as
@@ -453,7 +470,8 @@ class NeatQProgram(training.SolvingGenerations):
         return {"generation": np.asarray(gen, np.int64), "genome": genome,
                 "score": np.asarray(score[ind], np.float32)}
 
-    def _record(self, gen, res, test, seconds, neat_state) -> dict[str, Any]:
+    def _record(self, gen, res, test, seconds, neat_state, group_steps
+                ) -> dict[str, Any]:
         """The generation's ``metrics.jsonl`` line (tell's metrics come after)."""
         c = jax.device_get(res.counts)
         env_steps = int(c.env_steps)
@@ -469,6 +487,8 @@ class NeatQProgram(training.SolvingGenerations):
             "episodes": int(c.episodes),
             "env_steps": env_steps,
             "lane_utilisation": env_steps / max(int(c.lane_steps), 1),
+            "group_lane_steps": [int(n) for n in group_steps],
+            "group_balance": group_balance([group_steps]),
             "nan_episodes": int(c.nan_episodes),
             "longest_episode_steps": int(c.longest),
             "best_episode_return": _finite_or_none(float(c.best_return)),
@@ -551,12 +571,28 @@ class InBackground:
         return self._out
 
 
-def _compile_tell(state: G.NeatState, neat: G.NeatParams) -> None:
-    """Compile NEAT's ``tell`` for ``state``'s shapes now, by running it on zero
-    fitness (the result is dropped), so generation 1 does not wait for it."""
-    # Committed, as the generation's fitness is: else the call compiles anew.
-    fitness = on_default_device(jnp.zeros((neat.pop_size,), jnp.float32))
-    jax.block_until_ready(G.tell(state, fitness, None, neat))
+def _reproduce(neat_state: G.NeatState, pop: G.Population, weights: jax.Array,
+               fitness: jax.Array, engine: NQ.EngineConfig, neat: G.NeatParams
+               ) -> tuple[G.NeatState, dict[str, Any]]:
+    """NEAT's next population from ``fitness [P]`` and the learned ``weights [P,
+    N, N]`` (kept if Lamarckian), run on :func:`side_device`: dispatched, it
+    returns at once, and on its own core it runs beside the greedy test. The
+    program is the default device's, so the population is the same."""
+    neat_state, pop, weights, fitness = jax.device_put(
+        (neat_state, pop, weights, fitness), side_device())
+    pop = _inherit(pop, weights, engine.lamarckian, neat.weight_cap)
+    return G.tell(neat_state._replace(population=pop), fitness, None, neat)
+
+
+def _compile_tell(state: G.NeatState, engine: NQ.EngineConfig,
+                  neat: G.NeatParams) -> None:
+    """Compile NEAT's reproduction for ``state``'s shapes now, by running it on
+    zero fitness (the result is dropped), so generation 1 does not wait for it."""
+    pop = state.population
+    n = pop.node_kind.shape[-1]
+    weights = jnp.zeros((neat.pop_size, n, n), jnp.float32)
+    fitness = jnp.zeros((neat.pop_size,), jnp.float32)
+    jax.block_until_ready(_reproduce(state, pop, weights, fitness, engine, neat))
 
 
 def _as_arrays(tree: Any) -> Any:

@@ -177,7 +177,7 @@ def test_darwinian_run_reproduces_from_the_weights_before_learning(tmp_path):
                         [*off, f"neatq.lamarckian={str(lamarckian).lower()}"])
         state = prog.initial_state()
         before = np.asarray(state["neat"].population.conn_weight)
-        res = prog._play(state["neat"].population, 1, state["obs_stats"])
+        res, _ = prog._play(state["neat"].population, 1, state["obs_stats"])
         learned = np.asarray(NQ.apply_learned_weights(state["neat"].population,
                                                       res.weights).conn_weight)
         assert not np.allclose(learned, before)  # learning moved the weights
@@ -241,6 +241,52 @@ def test_online_return_counts_each_learning_episode_once():
                {"online_return": None, "episodes": 5}, {"episodes": 7}]
     chex.assert_trees_all_close(artefacts.run_online_return(records), -0.5)
     assert artefacts.run_online_return(records[2:]) is None
+
+
+def test_neats_reproduction_runs_on_the_side_device_as_on_the_default(tmp_path):
+    # Dispatched to a core of its own, it runs beside the greedy test; the
+    # program is the same, so the next population must be bit for bit the one
+    # of tell on the default device.
+    prog = _program(tmp_path, "side", ["neatq.lamarckian=true"])
+    state = prog.initial_state()
+    pop = state["neat"].population
+    res, _ = prog._play(pop, 1, state["obs_stats"])
+    side, _ = prog._reproduce(state["neat"], pop, res)
+    learned = NQ.inherit(pop, res.weights, True, prog.neat.weight_cap)
+    here, _ = G.tell(state["neat"]._replace(population=learned), res.fitness, None,
+                     prog.neat)
+    devices = {d for x in jax.tree.leaves(side) for d in x.devices()}
+    assert devices == {jax.local_devices()[-1]}
+    chex.assert_trees_all_equal(jax.device_get(side), jax.device_get(here))
+
+
+def test_group_balance_is_the_groups_mean_over_their_slowest():
+    # Two generations: groups of 100 and 50 loop steps × lanes, then 30 and 30.
+    chex.assert_trees_all_close(artefacts.group_balance([[100, 50], [30, 30]]),
+                                105 / 130)
+    assert artefacts.group_balance([[7]]) == 1.0
+    assert artefacts.group_balance([]) is None
+    records = [{"group_lane_steps": [100, 50]}, {"group_lane_steps": [30, 30]}, {}]
+    chex.assert_trees_all_close(artefacts.run_group_balance(records), 105 / 130)
+    assert artefacts.run_group_balance(records[2:]) is None
+
+
+def test_each_generation_records_its_groups_and_neats_time(tmp_path_factory):
+    """A two-group run's metrics split the loop steps by group, as the summed
+    utilisation counts them, and time NEAT's reproduction as a wall-time field."""
+    run = shared_run(tmp_path_factory, "pendulum")
+    records = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    summary = json.loads((run / "summary.json").read_text())
+    for r in records:
+        steps = r["group_lane_steps"]
+        assert len(steps) == 2 and min(steps) > 0
+        chex.assert_trees_all_close(r["env_steps"] / sum(steps), r["lane_utilisation"])
+        chex.assert_trees_all_close(r["group_balance"],
+                                    artefacts.group_balance([steps]))
+        assert r["neat_s"] > 0  # no generation solves: NEAT reproduces after each
+    chex.assert_trees_all_close(summary["group_balance"],
+                                artefacts.run_group_balance(records))
+    assert "neat_s" in summary["wall_time_fields"]
 
 
 def test_the_robust_test_plays_scaled_starts_and_compiles_once_per_size(tmp_path,
