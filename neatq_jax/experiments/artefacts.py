@@ -279,9 +279,10 @@ def run_online_return(records: list[dict[str, Any]]) -> float | None:
 
 def group_balance(group_steps: Any) -> float | None:
     """Mean over max of the groups' loop steps × lanes, summed over generations:
-    ``group_steps`` rows ``[G]``, one per generation. The groups play side by
-    side, so this is the share of the devices' loop time not spent waiting for
-    the slowest group (1 with one group; None without rows)."""
+    ``group_steps`` rows ``[G]``, one per generation. With a device per group
+    (the groups then play side by side) it is the share of the devices' loop
+    time not spent waiting for the slowest group; it depends on the groups
+    only, not on the devices (1 with one group; None without rows)."""
     rows = [np.asarray(r, np.float64) for r in group_steps]
     slowest = sum(r.max() for r in rows if r.size)
     return float(sum(r.mean() for r in rows if r.size) / slowest) if slowest else None
