@@ -299,7 +299,9 @@ class NeatQProgram(training.SolvingGenerations):
         if solution is not None:
             return dict(state, solution=solution), record
         t0 = time.perf_counter()
-        neat_state, metrics = child or self._reproduce(neat_state, pop, res)
+        if child is None:
+            child = self._reproduce(neat_state, pop, res)
+        neat_state, metrics = child
         metrics = jax.device_get(metrics)  # waits for the reproduction
         neat_state = on_default_device(neat_state)
         # The time NEAT kept the generation waiting (not what it ran beside the test).
