@@ -62,6 +62,9 @@ NEATQ_RUN = [
     m("wall time [s] (thesis: MATLAB)", "wall_time_s", thesis="matlab_time_s"),
     m("compile time [s]", "compile_time_s"), *CAPACITY,
     m("forward passes that ran the relaxation's whole cap", "capped_relaxations"),
+    m("on-line return (mean of every learning episode)", "online_return"),
+    m("selection groups' balance (mean / slowest group's loop steps)",
+      "group_balance"),
 ]
 WALKER_EPISODE = [
     m("heel strikes", "heel_strikes", thesis="heel_strikes"),
