@@ -284,8 +284,8 @@ def group_balance(group_steps: Any) -> float | None:
     time not spent waiting for the slowest group; it depends on the groups
     only, not on the devices (1 with one group; None without rows)."""
     rows = [np.asarray(r, np.float64) for r in group_steps]
-    slowest = sum(r.max() for r in rows if r.size)
-    return float(sum(r.mean() for r in rows if r.size) / slowest) if slowest else None
+    slowest = sum(r.max() for r in rows)
+    return float(sum(r.mean() for r in rows) / slowest) if slowest else None
 
 
 def run_group_balance(records: list[dict[str, Any]]) -> float | None:
