@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared_runs import shared_run
 
 from neatq_jax import experiments, runlock
 from neatq_jax import genome as G
@@ -515,3 +516,36 @@ def test_unlearned_census_tells_walks_that_learning_made_from_inherited_ones():
     none = np.zeros(5, bool)
     assert census.count_walkers(4, before, after, none, score)[
         "saved_walked_unlearned"] is None
+
+
+def test_weight_noise_copies_move_only_the_links_and_keep_copy_zero():
+    noise = _bench_module("weight_noise")
+    neat = G.NeatParams(n_inputs=2, n_outputs=3, n_max=8, c_max=12)
+    nodes = [{"id": i, "kind": k} for i, k in enumerate((1, 1, 4, 2, 2, 2))]
+    genes = [{"innovation": 3 * f + t, "from": f, "to": t, "weight": 1.0 + f + t,
+              "enabled": f != 1 or t != 4} for f in range(3) for t in range(3, 6)]
+    genome = genome_io.genome_from_json({"nodes": nodes, "genes": genes}, neat)
+    dense = net.dense_weights(genome)
+    w, kinds, iters = noise.noisy_copies(jax.random.key(1), genome,
+                                         jnp.float32(0.1), 5)
+    chex.assert_shape(w, (5, *dense.shape))
+    chex.assert_trees_all_equal(w[0], dense)  # copy 0 is the network itself
+    linked = np.asarray(dense != 0)
+    assert linked.sum() == 8  # the eight enabled genes
+    moved = np.asarray(w[1:]) != np.asarray(dense)
+    assert moved[:, linked].all() and not moved[:, ~linked].any()
+    chex.assert_trees_all_equal(kinds[3], genome.node_kind)
+    chex.assert_trees_all_equal(iters[3], G.max_iterations(genome))
+
+
+def test_weight_noise_at_sigma_zero_replays_the_saved_networks_episode(
+        tmp_path_factory):
+    noise = _bench_module("weight_noise")
+    run = shared_run(tmp_path_factory, "pendulum")
+    base, still = noise.basin(str(run), (0.0,), 4)
+    summary = json.loads((run / "summary.json").read_text())
+    assert not summary["solved"]  # so its greedy episode plays to the end, as here
+    assert math.isclose(base["return"], summary["greedy"]["return"], rel_tol=1e-6)
+    assert base["succeed"] == summary["greedy"]["success"]
+    assert still["succeed"] == 3 * base["succeed"] and still["of"] == 3
+    assert math.isclose(still["median_return"], base["return"], rel_tol=1e-6)
