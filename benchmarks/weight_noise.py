@@ -2,6 +2,8 @@
 
     python benchmarks/weight_noise.py RUN_DIR [RUN_DIR ...]
     python benchmarks/weight_noise.py RUN_DIR --copies 2000 --sigma 0.003 0.03 0.3
+    python benchmarks/weight_noise.py A B C --labels solved solved unsolved \
+        --plot basins.png
 
 Plays ``--copies`` copies of each run's saved network (``solution.json``: the
 solution, or an unsolved run's best network), frozen and greedy from the task's
@@ -16,7 +18,9 @@ A network whose copies keep succeeding at some σ sits in a basin of that width;
 one whose copies fail at tiny σ is a knife edge: its success (or near success)
 hinges on a trajectory that any other weights leave. docs/results.md, "NEAT+Q
 pendulum", compares the pendulum's solutions with its unsolved runs' best
-networks this way.
+networks this way. ``--plot`` draws each network's share of copies that succeed
+against σ, one line per run, coloured by its ``--labels`` entry (by default
+whether the saved network itself succeeds).
 """
 
 from __future__ import annotations
@@ -61,6 +65,8 @@ def noisy_copies(key: jax.Array, genome: G.Genome, sigma: jax.Array, copies: int
 
 def basin(run_dir: str, sigmas: tuple[float, ...], copies: int) -> list[dict]:
     """One row per σ (and ``base``) for the saved network of ``run_dir``."""
+    if not (Path(run_dir) / "config.toml").is_file():
+        raise C.ConfigError(f"{run_dir}: not a run directory (no config.toml)")
     run = RunDir(Path(run_dir))
     cfg, exp = experiments.load(run.file("config.toml"))
     if exp.setup is None:
@@ -89,6 +95,35 @@ def basin(run_dir: str, sigmas: tuple[float, ...], copies: int) -> list[dict]:
     return rows
 
 
+def plot(results: list[tuple[str, list[dict]]], path: Path) -> None:
+    """Share of succeeding copies against σ (log scale), one line per run, one
+    colour per label (``results``: label and :func:`basin` rows of each run)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(dict.fromkeys(label for label, _ in results))
+    palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = {label: palette[i % len(palette)] for i, label in enumerate(labels)}
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for label, rows in results:
+        sigma = [r["sigma"] for r in rows[1:] if r["sigma"] > 0]
+        share = [r["succeed"] / r["of"] for r in rows[1:] if r["sigma"] > 0]
+        ax.plot(sigma, share, "o-", color=colours[label], alpha=0.6, lw=1.2, ms=3)
+    for label in labels:
+        count = sum(lab == label for lab, _ in results)
+        ax.plot([], [], "o-", color=colours[label], label=f"{label} ({count})")
+    ax.set_xscale("log")
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_xlabel("weight noise σ (on every enabled link)")
+    ax.set_ylabel("share of noisy copies that meet the test")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    print(f"wrote {path}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
@@ -96,21 +131,36 @@ def main() -> int:
                         help="noisy copies per σ (default 2000)")
     parser.add_argument("--sigma", type=float, nargs="+", default=DEFAULT_SIGMAS,
                         help="noise standard deviations (default %(default)s)")
+    parser.add_argument("--labels", nargs="+", metavar="LABEL",
+                        help="one label per RUN_DIR, for --plot's colours")
+    parser.add_argument("--plot", type=Path, metavar="FILE",
+                        help="draw the shares of succeeding copies against σ")
     args = parser.parse_args()
     if args.copies < 1 or min(args.sigma) < 0:
         parser.error("--copies must be >= 1 and every --sigma >= 0")
-    for run_dir in args.run_dirs:
+    if args.labels and len(args.labels) != len(args.run_dirs):
+        parser.error(f"--labels: {len(args.labels)} labels for "
+                     f"{len(args.run_dirs)} run directories")
+    if args.plot and not args.plot.parent.is_dir():
+        parser.error(f"--plot: no directory {args.plot.parent}")
+    results = []
+    for i, run_dir in enumerate(args.run_dirs):
         try:
             rows = basin(run_dir, tuple(args.sigma), args.copies + 1)
         except C.ConfigError as err:
             print(f"weight_noise.py: error: {err}", file=sys.stderr)
             return 2
         base = rows[0]
+        label = args.labels[i] if args.labels else (
+            "solution" if base["succeed"] else "unsolved run's best")
+        results.append((label, rows))
         print(f"{run_dir}: saved network {'succeeds' if base['succeed'] else 'fails'}"
               f" (return {base['return']:.4g})")
         for r in rows[1:]:
             print(f"  σ = {r['sigma']:g}: {r['succeed']} of {r['of']} copies succeed,"
                   f" median return {r['median_return']:.4g}")
+    if args.plot:
+        plot(results, args.plot)
     return 0
 
 

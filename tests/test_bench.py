@@ -549,3 +549,18 @@ def test_weight_noise_at_sigma_zero_replays_the_saved_networks_episode(
     assert base["succeed"] == summary["greedy"]["success"]
     assert still["succeed"] == 3 * base["succeed"] and still["of"] == 3
     assert math.isclose(still["median_return"], base["return"], rel_tol=1e-6)
+
+
+def test_weight_noise_plots_each_run_and_checks_its_labels(tmp_path, monkeypatch,
+                                                           capsys):
+    noise = _bench_module("weight_noise")
+    rows = [{"sigma": "base", "succeed": True, "return": 1.0},
+            {"sigma": 0.01, "succeed": 9, "of": 10, "median_return": 1.0},
+            {"sigma": 0.1, "succeed": 2, "of": 10, "median_return": 0.5}]
+    out = tmp_path / "basins.png"
+    noise.plot([("solution", rows), ("other", rows)], out)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    monkeypatch.setattr(sys, "argv", ["weight_noise.py", "A", "B", "--labels", "x"])
+    with pytest.raises(SystemExit):
+        noise.main()
+    assert "--labels: 1 labels for 2 run directories" in capsys.readouterr().err
