@@ -106,7 +106,7 @@ def plot(results: list[tuple[str, list[dict]]], path: Path) -> None:
     labels = list(dict.fromkeys(label for label, _ in results))
     palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     colours = {label: palette[i % len(palette)] for i, label in enumerate(labels)}
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
     for label, rows in results:
         sigma = [r["sigma"] for r in rows[1:] if r["sigma"] > 0]
         share = [r["succeed"] / r["of"] for r in rows[1:] if r["sigma"] > 0]
@@ -118,7 +118,11 @@ def plot(results: list[tuple[str, list[dict]]], path: Path) -> None:
     ax.set_ylim(-0.03, 1.03)
     ax.set_xlabel("weight noise σ (on every enabled link)")
     ax.set_ylabel("share of noisy copies that meet the test")
-    ax.legend(fontsize=8)
+    copies = {r["of"] for _, rows in results for r in rows[1:]}
+    ax.set_title(f"Saved networks played frozen, {'/'.join(map(str, sorted(copies)))}"
+                 " noisy copies per σ", fontsize=10)
+    # Below the axes: inside, it hides the lines near share 1 or 0.
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     print(f"wrote {path}")
