@@ -42,7 +42,6 @@ from neatq_jax import config as C
 from neatq_jax import experiments
 from neatq_jax import genome as G
 from neatq_jax.experiments import artefacts
-from neatq_jax.experiments.neatq_program import _frozen
 from neatq_jax.rundir import RunDir
 
 DEFAULT_SIGMAS = (0.003, 0.01, 0.03, 0.1, 0.3)
@@ -83,8 +82,9 @@ def basin(run_dir: str, sigmas: tuple[float, ...], copies: int) -> list[dict]:
     for row, sigma in enumerate((0.0, *sigmas)):
         w, kinds, iters = noisy_copies(jax.random.key(row), genome,
                                        jnp.float32(sigma), copies)
-        out = jax.device_get(_frozen(w, kinds, iters, keys, program.frozen,
-                                     program.setup.standard, program.hp, stats))
+        out = jax.device_get(artefacts._frozen(
+            w, kinds, iters, keys, program.frozen, program.setup.standard,
+            program.hp, stats))
         won, ret = np.asarray(out.success), np.asarray(out.ret)
         if row == 0:
             rows.append({"sigma": "base", "succeed": bool(won[0]),
